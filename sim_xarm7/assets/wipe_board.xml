@@ -1,0 +1,50 @@
+<!--
+  wipe_board scene fragment: a whiteboard lying on the table, a grid of marks drawn on it and a
+  whiteboard eraser (felt pad + handle) beside it. Merged into scene.xml by
+  sim_xarm7.model.load_model.
+
+  The board is a mocap body so the task can place it at reset. The marks are visual-only geoms
+  (no contact); the task draws an episode's dirt by making a subset of them opaque and erases a
+  mark (alpha -> 0) while the pressed eraser pad covers it. Mark cells are 3.5 cm apart, the pad
+  is 6 x 9 cm with its long side across the sweep, so a sweep along x clears a band of about
+  two and a half columns. The handle is narrow along y, the axis the fingers close on.
+-->
+<mujoco model="wipe_board">
+  <default>
+    <default class="whiteboard">
+      <geom type="box" contype="1" conaffinity="3" condim="3" friction="0.3 0.005 0.0001"
+        rgba="0.96 0.96 0.97 1"/>
+      <default class="whiteboard_mark">
+        <geom type="cylinder" size="0.011 0.0004" contype="0" conaffinity="0" group="1"
+          rgba="0.1 0.15 0.6 1"/>
+      </default>
+    </default>
+    <default class="eraser">
+      <geom type="box" contype="1" conaffinity="3" condim="4" friction="1 0.005 0.0001"/>
+    </default>
+  </default>
+
+  <worldbody>
+    <body name="whiteboard" mocap="true" pos="0.45 0 0.005" childclass="whiteboard">
+      <geom name="whiteboard" size="0.16 0.11 0.005"/>
+      <geom name="whiteboard_frame_near" size="0.165 0.005 0.007" pos="0 -0.115 0.002"
+        rgba="0.5 0.5 0.55 1"/>
+      <geom name="whiteboard_frame_far" size="0.165 0.005 0.007" pos="0 0.115 0.002"
+        rgba="0.5 0.5 0.55 1"/>
+      <!-- 5 rows (x) by 8 columns (y) of marks, centred on the board, on its top face. -->
+      <replicate count="5" offset="0.035 0 0" sep="_r">
+        <replicate count="8" offset="0 0.035 0" sep="_c">
+          <geom name="mark" class="whiteboard_mark" pos="-0.07 -0.1225 0.0055"/>
+        </replicate>
+      </replicate>
+    </body>
+
+    <body name="eraser" pos="0.45 -0.2 0.008" childclass="eraser">
+      <freejoint name="eraser"/>
+      <geom name="eraser_pad" size="0.03 0.045 0.008" mass="0.04" rgba="0.35 0.35 0.38 1"/>
+      <geom name="eraser_handle" size="0.025 0.014 0.016" pos="0 0 0.024" mass="0.03"
+        rgba="0.15 0.35 0.75 1"/>
+      <site name="eraser_grasp" pos="0 0 0.014" group="4"/>
+    </body>
+  </worldbody>
+</mujoco>

@@ -1,0 +1,225 @@
+"""Generic pick(-and-place) expert: one plan per expert mode on top of the waypoint follower.
+
+The task supplies where to grasp (live TCP goal + yaw), where to release (or None: pick up and
+present), and for `wrong_object` where the wrong grasp is. Everything else (approach, close,
+lift, transit, release, retreat, and the scripted imperfections and failures) is shared.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from sim_xarm7.experts.waypoints import FOREVER, Segment, WaypointFollower
+
+if TYPE_CHECKING:
+    from sim_xarm7.env import XArm7Env
+
+Point = Callable[[], np.ndarray]
+
+
+@dataclass
+class PickPlaceConfig:
+    """Motion parameters of the scripted pick-and-place (metres, m/s, control steps)."""
+
+    approach_height: float = 0.10  # above the grasp point before descending
+    carry_height: float = 0.20  # TCP z while carrying
+    release_height: float = 0.04  # above the place goal when opening
+    speed: float = 0.3
+    slow_speed: float = 0.08  # descents and the last approach
+    close_steps: int = 5
+    open_steps: int = 4
+    miss_offset: float = 0.06  # grasp_miss / regrasp lateral error, along the fingers' long side
+    drop_fraction: float = 0.3  # where along the carry the object is let go (drop mode)
+    pause_steps: tuple[int, int] = (8, 16)  # a pause lasts this many control steps (inclusive)
+    timeout_slowdown: float = 0.25  # speed factor in timeout mode
+    stall_fraction: tuple[float, float] = (0.3, 0.8)  # how far toward the object a stall gets
+
+
+@dataclass
+class PickTarget:
+    """What a task tells the expert about one object to pick."""
+
+    grasp: Point  # TCP position that grasps the object
+    yaw: Callable[[], float]  # gripper yaw that grasps it
+
+
+class PickPlaceExpert:
+    """Scripted expert for `mode`; `place=None` means pick the object up and hold it raised."""
+
+    def __init__(
+        self,
+        env: XArm7Env,
+        mode: str,
+        rng: np.random.Generator,
+        target: PickTarget,
+        place: Point | None,
+        wrong_target: PickTarget | None = None,
+        config: PickPlaceConfig | None = None,
+    ):
+        self.cfg = config or PickPlaceConfig()
+        self.rng = rng
+        if mode == "wrong_object":
+            if wrong_target is None:
+                raise ValueError(
+                    "wrong_object mode needs a wrong_target; the task has no distractor"
+                )
+            target = wrong_target
+        self._start_tcp = env.task.tcp_position()
+        self.follower = WaypointFollower(env, self._plan(mode, target, place), rng)
+
+    def act(self, obs: dict | None = None) -> np.ndarray:
+        return self.follower.act(obs)
+
+    # Plan pieces --------------------------------------------------------------------------------
+
+    def _grasp(
+        self, target: PickTarget, offset: np.ndarray | None = None, speed: float = 1.0
+    ) -> list[Segment]:
+        """Approach above, descend, close the gripper (all at `speed` x the normal speed)."""
+        cfg, yaw = self.cfg, target.yaw()
+        at = shifted(target.grasp, offset=offset)
+        return [
+            Segment(
+                shifted(target.grasp, cfg.approach_height, offset),
+                0.0,
+                yaw,
+                cfg.speed * speed,
+                min_steps=round(12 / speed),
+                name="approach",
+            ),
+            Segment(at, 0.0, yaw, cfg.slow_speed * speed, name="descend"),
+            Segment(
+                at, 1.0, yaw, min_steps=1, hold_steps=round(cfg.close_steps / speed), name="close"
+            ),
+        ]
+
+    def _miss_offset(self, target: PickTarget) -> np.ndarray:
+        """Offset along the fingers' long side (perpendicular to closing), so the pads close on air."""
+        yaw = target.yaw()
+        side = self.rng.choice([-1.0, 1.0])
+        return side * self.cfg.miss_offset * np.array([np.cos(yaw), np.sin(yaw), 0.0])
+
+    def _hold(self, name: str, steps: int, gripper: float, jitter: float = 0.0) -> Segment:
+        """Stay where the previous segment ended."""
+        return Segment(self._here, gripper, min_steps=1, hold_steps=steps, jitter=jitter, name=name)
+
+    def _here(self) -> np.ndarray:
+        return self.follower.position
+
+    def _pause(self, gripper: float) -> Segment:
+        low, high = self.cfg.pause_steps
+        return self._hold("pause", int(self.rng.integers(low, high + 1)), gripper)
+
+    def _plan(self, mode: str, target: PickTarget, place: Point | None) -> list[Segment]:
+        cfg = self.cfg
+        if mode == "stall":
+            return self._stall_plan(target)
+        speed = cfg.timeout_slowdown if mode == "timeout" else 1.0
+        plan: list[Segment] = []
+        if mode in ("regrasp", "grasp_miss"):
+            offset = self._miss_offset(target)
+            plan += self._grasp(target, offset)
+            if mode == "regrasp":
+                retry = shifted(target.grasp, 0.05, offset)
+                plan += [
+                    Segment(retry, 1.0, speed=cfg.slow_speed, name="lift"),
+                    Segment(retry, 0.0, min_steps=1, hold_steps=cfg.open_steps, name="open"),
+                    *self._grasp(target),
+                ]
+        else:
+            plan += self._grasp(target, speed=speed)
+        if mode == "pause":
+            plan.insert(1, self._pause(0.0))
+        carried = shifted(target.grasp, height=None, z=cfg.carry_height)
+        if place is None:
+            return plan + self._present_plan(mode, target, carried, speed)
+        goal = shifted(place, height=None, z=cfg.carry_height)
+        plan.append(Segment(carried, 1.0, speed=cfg.slow_speed * 2 * speed, name="lift"))
+        if mode == "pause":
+            plan.append(self._pause(1.0))
+        if mode == "timeout":
+            return [*plan, self._hold("hesitate", FOREVER, 1.0, jitter=0.003)]
+        gripper = 1.0
+        if mode == "drop":
+            lifted = carried()
+
+            def drop_at() -> np.ndarray:
+                return lifted + cfg.drop_fraction * (goal() - lifted)
+
+            plan += [
+                Segment(drop_at, 1.0, speed=cfg.speed, name="carry"),
+                Segment(drop_at, 0.0, min_steps=1, hold_steps=cfg.open_steps, name="drop"),
+            ]
+            gripper = 0.0
+        release = shifted(place, cfg.release_height)
+        return [
+            *plan,
+            Segment(goal, gripper, speed=cfg.speed, min_steps=8, name="carry"),
+            Segment(release, gripper, speed=cfg.slow_speed * 2, name="lower"),
+            Segment(release, 0.0, min_steps=1, hold_steps=cfg.open_steps, name="release"),
+            Segment(goal, 0.0, speed=cfg.speed, name="retreat"),
+            self._hold("done", FOREVER, 0.0),
+        ]
+
+    def _present_plan(
+        self, mode: str, target: PickTarget, raised: Point, speed: float
+    ) -> list[Segment]:
+        """Pick-only tasks: raise the object and hold it up."""
+        cfg = self.cfg
+        if mode == "drop":
+            low = shifted(target.grasp, 0.05)
+            return [
+                Segment(low, 1.0, speed=cfg.slow_speed, name="lift"),
+                Segment(low, 0.0, min_steps=1, hold_steps=cfg.open_steps, name="drop"),
+                Segment(raised, 0.0, speed=cfg.slow_speed * 2, name="raise"),
+                self._hold("done", FOREVER, 0.0),
+            ]
+        if mode == "timeout":
+            low = shifted(target.grasp, 0.03)
+            return [
+                Segment(low, 1.0, speed=cfg.slow_speed * speed, name="lift"),
+                self._hold("hesitate", FOREVER, 1.0, jitter=0.003),
+            ]
+        plan = [Segment(raised, 1.0, speed=cfg.slow_speed * 2, name="raise")]
+        if mode == "pause":
+            plan.insert(0, self._pause(1.0))
+        return [*plan, self._hold("present", FOREVER, 1.0)]
+
+    def _stall_plan(self, target: PickTarget) -> list[Segment]:
+        """Head part of the way toward the object, then hesitate in place until time runs out."""
+        fraction = self.rng.uniform(*self.cfg.stall_fraction)
+        above = shifted(target.grasp, self.cfg.approach_height)
+        start = self._start_tcp
+
+        def partway() -> np.ndarray:
+            return start + fraction * (above() - start)
+
+        return [
+            Segment(partway, 0.0, target.yaw(), self.cfg.speed, min_steps=12, name="approach"),
+            self._hold("stall", FOREVER, 0.0, jitter=0.003),
+        ]
+
+
+def shifted(
+    point: Point,
+    height: float | None = 0.0,
+    offset: np.ndarray | None = None,
+    z: float | None = None,
+) -> Point:
+    """A live goal: `point()` raised by `height` and moved by `offset`, or with its z set to `z`."""
+
+    def goal() -> np.ndarray:
+        p = np.array(point(), dtype=float)
+        if offset is not None:
+            p = p + offset
+        if z is not None:
+            p[2] = z
+        elif height:
+            p[2] += height
+        return p
+
+    return goal
