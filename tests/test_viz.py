@@ -1,0 +1,140 @@
+"""srpo-viz: the saved .rrd holds what a user looks at, and the plots exist."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+from progress_synthetic import write_synthetic_dataset
+from rerun.experimental import RrdReader
+
+from srpo_lerobot.episodes import DatasetConfig, DatasetError
+from srpo_lerobot.viz import VizConfig, visualize
+from srpo_lerobot.weighting import PROGRESS_FILENAME, ProgressFileError
+
+
+def _write_progress(root: Path) -> pd.DataFrame:
+    """A progress file in srpo-score's schema, from the dataset's own frame table."""
+    data = pd.concat(pd.read_parquet(p) for p in sorted((root / "data").rglob("*.parquet")))
+    data = data.sort_values("index")
+    progress = np.concatenate(
+        [
+            g["sim.progress"].map(float).to_numpy()
+            for _, g in data.groupby("episode_index", sort=True)
+        ]
+    )
+    delta = np.concatenate(
+        [
+            np.diff(g["sim.progress"].map(float).to_numpy(), prepend=0.0)
+            for _, g in data.groupby("episode_index", sort=True)
+        ]
+    )
+    table = pd.DataFrame(
+        {
+            "index": data["index"].to_numpy(),
+            "episode_index": data["episode_index"].to_numpy(),
+            "frame_index": data["frame_index"].to_numpy(),
+            "progress": progress,
+            "delta": delta,
+            "advantage": (delta - delta.mean()) / delta.std(),
+            "progress_sparse": progress,
+            "progress_dense": progress,
+        }
+    )
+    table.to_parquet(root / PROGRESS_FILENAME)
+    return table
+
+
+@pytest.fixture(scope="module")
+def scored_dataset(tmp_path_factory) -> Path:
+    root = write_synthetic_dataset(
+        tmp_path_factory.mktemp("viz") / "ds",
+        successes_per_task=2,
+        failures_per_task=2,
+        success_in_episode_meta=True,
+    )
+    _write_progress(root)
+    return root
+
+
+def _rows_per_entity(rrd: Path) -> dict[str, int]:
+    rows: dict[str, int] = defaultdict(int)
+    for chunk in RrdReader(rrd).stream().to_chunks():
+        if "frame_index" in chunk.timeline_names:
+            rows[chunk.entity_path] += chunk.num_rows
+    return rows
+
+
+def test_saved_recording_has_video_and_curves_per_frame(
+    scored_dataset: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "viz.rrd"
+    result = visualize(
+        VizConfig(
+            dataset=DatasetConfig(root=scored_dataset),
+            episodes=[0, 3],
+            save=out,
+            plots_dir=tmp_path / "plots",
+        )
+    )
+    assert result["rrd"] == str(out) and out.is_file()
+    assert not list(tmp_path.glob(".*.tmp")), "the temporary recording must be renamed into place"
+    lengths = pd.read_parquet(scored_dataset / PROGRESS_FILENAME).groupby("episode_index").size()
+    rows = _rows_per_entity(out)
+    for ep in (0, 3):
+        base = f"/episodes/ep_{ep:04d}"
+        assert rows[f"{base}/camera/front"] == lengths[ep]
+        for curve in (
+            "progress",
+            "delta",
+            "advantage",
+            "awr_weight",
+            "success",
+            "ground_truth_progress",
+        ):
+            assert rows[f"{base}/curves/{curve}"] == lengths[ep], curve
+    assert "/episodes/ep_0001/camera/front" not in rows, (
+        "only the asked episodes are shown frame by frame"
+    )
+    overview = [path for path in rows if path.startswith("/overview/")]
+    assert len(overview) == len(lengths), "one overview curve per episode of the dataset"
+    assert {p.split("/")[3] for p in overview} == {"success", "failure"}
+
+
+def test_plots_are_non_empty_images(scored_dataset: Path, tmp_path: Path) -> None:
+    result = visualize(
+        VizConfig(
+            dataset=DatasetConfig(root=scored_dataset),
+            save=tmp_path / "a.rrd",
+            plots_dir=tmp_path / "plots",
+        )
+    )
+    assert len(result["plots"]) == 3
+    for path in result["plots"]:
+        image = np.asarray(Image.open(path).convert("L"))
+        assert image.shape[0] > 100 and image.shape[1] > 100
+        assert image.std() > 5, f"{path} looks blank"
+
+
+def test_unknown_episode_is_refused_with_the_valid_range(
+    scored_dataset: Path, tmp_path: Path
+) -> None:
+    with pytest.raises(DatasetError, match=r"not in .* \(it has 0\.\."):
+        visualize(
+            VizConfig(
+                dataset=DatasetConfig(root=scored_dataset), episodes=[99], save=tmp_path / "x.rrd"
+            )
+        )
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_missing_progress_file_says_to_run_srpo_score(tmp_path: Path) -> None:
+    root = write_synthetic_dataset(
+        tmp_path / "raw", successes_per_task=1, failures_per_task=1, success_in_episode_meta=True
+    )
+    with pytest.raises(ProgressFileError, match="srpo-score"):
+        visualize(VizConfig(dataset=DatasetConfig(root=root), save=tmp_path / "x.rrd"))
