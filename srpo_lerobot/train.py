@@ -1,0 +1,306 @@
+"""srpo-train: offline SRPO (one-step advantage-weighted regression) for LeRobot policies.
+
+Flags, checkpoint layout, optimizer presets, processors, sampler and `accelerate` scaling are
+LeRobot's own (`lerobot-train`); what differs is the loss: each sample's loss is weighted by a
+registered weighting (`srpo_lerobot.weighting`) looked up by the dataset `index`, and the loss is
+sum(w * l) / sum(w) over the global batch.
+
+    python -m srpo_lerobot.train --dataset.root=DIR --policy.type=act --weighting=awr \
+        --steps=N --output_dir=OUT --seed=S
+    python -m srpo_lerobot.train --resume=true --output_dir=OUT        # continue a run
+    accelerate launch --num_processes=2 -m srpo_lerobot.train ...      # several GPUs / machines
+"""
+
+import logging
+import os
+import shutil
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from lerobot.common.train_utils import (
+    get_step_checkpoint_dir,
+    load_training_batch_size,
+    load_training_num_processes,
+    load_training_state,
+    save_checkpoint,
+    should_save_checkpoint,
+)
+from lerobot.configs import parser
+from lerobot.configs.default import DatasetConfig
+from lerobot.configs.train import TRAIN_CONFIG_NAME, TrainPipelineConfig
+from lerobot.datasets import EpisodeAwareSampler, LeRobotDatasetMetadata, compute_sampler_state
+from lerobot.datasets.factory import make_dataset
+from lerobot.optim.factory import make_optimizer_and_scheduler
+from lerobot.policies import make_policy, make_pre_post_processors
+from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
+from lerobot.utils.feature_utils import dataset_to_policy_features
+from lerobot.utils.random_utils import set_seed
+from lerobot.utils.utils import cycle, init_logging
+from tqdm import tqdm
+
+from srpo_lerobot.per_sample_loss import PerSampleLossModel, get_per_sample_loss
+from srpo_lerobot.weighting import (
+    PROGRESS_FILENAME,
+    AWRConfig,
+    RABCConfig,
+    WeightingContext,
+    effective_sample_size,
+    get_weighting,
+    success_episodes,
+)
+
+
+@dataclass
+class LocalDatasetConfig(DatasetConfig):
+    """A LeRobotDataset on local disk: `--dataset.root` is enough, nothing is downloaded."""
+
+    repo_id: str = ""  # defaults to local/<root folder name>
+    video_backend: str = "pyav"  # torchcodec cannot load on these machines
+
+
+@dataclass
+class SRPOTrainConfig(TrainPipelineConfig):
+    dataset: LocalDatasetConfig = field(default_factory=LocalDatasetConfig)
+    # Sample weighting, one of srpo_lerobot.weighting.WEIGHTINGS: awr, bc, filtered_bc, rabc.
+    weighting: str = "awr"
+    awr: AWRConfig = field(default_factory=AWRConfig)
+    rabc: RABCConfig = field(default_factory=RABCConfig)
+    # Per-frame progress / advantages; defaults to <dataset.root>/srpo_progress.parquet.
+    progress_path: Path | None = None
+    # Observation features the policy reads (e.g. state only); None = all of the dataset's.
+    input_features: list[str] | None = None
+    num_workers: int = 0
+    log_freq: int = 100
+    save_freq: int = 1000
+    env_eval_freq: int = 0
+
+    def validate(self) -> None:
+        get_weighting(self.weighting)
+        if self.seed is None:
+            raise ValueError("--seed is required: runs must be reproducible")
+        super().validate()
+        if self.dataset.root is None:
+            raise ValueError("--dataset.root is required: the folder of a LeRobotDataset (v3)")
+        if not self.dataset.repo_id:
+            self.dataset.repo_id = f"local/{Path(self.dataset.root).name}"
+        get_per_sample_loss(self.policy.type)
+        if self.progress_path is None:
+            self.progress_path = Path(self.dataset.root) / PROGRESS_FILENAME
+
+
+def select_input_features(cfg: SRPOTrainConfig, meta: LeRobotDatasetMetadata) -> None:
+    """Restrict the policy's inputs to `cfg.input_features` (e.g. state only for fast CPU runs)."""
+    if cfg.input_features is None:
+        return
+    features = dataset_to_policy_features(meta.features)
+    unknown = sorted(set(cfg.input_features) - set(features))
+    if unknown:
+        raise ValueError(
+            f"--input_features {unknown} are not in the dataset; it has: {', '.join(features)}"
+        )
+    cfg.policy.input_features = {key: features[key] for key in cfg.input_features}
+
+
+def make_processors(cfg: SRPOTrainConfig, dataset, device: torch.device):
+    """LeRobot's processors: fresh from dataset stats, or the checkpoint's own when resuming."""
+    if cfg.resume:
+        return make_pre_post_processors(
+            cfg.policy,
+            pretrained_path=str(cfg.policy.pretrained_path),
+            preprocessor_overrides={"device_processor": {"device": device.type}},
+        )
+    return make_pre_post_processors(cfg.policy, dataset_stats=dataset.meta.stats)
+
+
+def save_checkpoint_atomically(checkpoint_dir: Path, **checkpoint) -> None:
+    """LeRobot's `save_checkpoint` into a temp dir, then rename it and repoint `last`."""
+    tmp_dir = checkpoint_dir.with_name(f".{checkpoint_dir.name}.tmp")
+    shutil.rmtree(tmp_dir, ignore_errors=True)
+    save_checkpoint(checkpoint_dir=tmp_dir, **checkpoint)
+    shutil.rmtree(checkpoint_dir, ignore_errors=True)
+    os.replace(tmp_dir, checkpoint_dir)
+    tmp_link = checkpoint_dir.with_name(f".{LAST_CHECKPOINT_LINK}.tmp")
+    tmp_link.unlink(missing_ok=True)
+    tmp_link.symlink_to(checkpoint_dir.name)
+    os.replace(tmp_link, checkpoint_dir.parent / LAST_CHECKPOINT_LINK)
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss became NaN/inf; the run stops and keeps its last good checkpoint."""
+
+
+@parser.wrap()
+def train(cfg: SRPOTrainConfig) -> Path:
+    """Train `cfg.policy` with weighted per-sample losses; returns the last checkpoint dir."""
+    from accelerate import Accelerator
+    from accelerate.utils import DistributedDataParallelKwargs
+
+    cfg.validate()
+    accelerator = Accelerator(
+        step_scheduler_with_optimizer=False,
+        kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)],
+        cpu=cfg.policy.device == "cpu",
+    )
+    init_logging(accelerator=accelerator)
+    is_main = accelerator.is_main_process
+    set_seed(cfg.seed, accelerator=accelerator)
+    device = accelerator.device
+
+    meta = LeRobotDatasetMetadata(cfg.dataset.repo_id, root=cfg.dataset.root)
+    weighting = get_weighting(cfg.weighting)
+    if weighting.successes_only:
+        wanted = set(cfg.dataset.episodes or meta.episodes["episode_index"])
+        cfg.dataset.episodes = sorted(wanted & set(success_episodes(meta)))
+    select_input_features(cfg, meta)
+    dataset = make_dataset(cfg)
+    policy = make_policy(cfg.policy, ds_meta=dataset.meta)
+    preprocessor, postprocessor = make_processors(cfg, dataset, device)
+    optimizer, lr_scheduler = make_optimizer_and_scheduler(cfg, policy)
+    weighter = weighting.make(
+        WeightingContext(
+            meta=meta,
+            progress_path=Path(cfg.progress_path),
+            chunk_size=len(policy.config.action_delta_indices),
+            device=device,
+            awr=cfg.awr,
+            rabc=cfg.rabc,
+        )
+    )
+    if is_main:
+        logging.info(f"weighting {cfg.weighting}: {weighter.get_stats()}")
+
+    step = 0
+    sampler = EpisodeAwareSampler(
+        dataset.meta.episodes["dataset_from_index"],
+        dataset.meta.episodes["dataset_to_index"],
+        episode_indices_to_use=dataset.episodes,
+        drop_n_last_frames=getattr(cfg.policy, "drop_n_last_frames", 0),
+        shuffle=True,
+        seed=cfg.seed,
+        absolute_to_relative_idx=dataset.absolute_to_relative_idx,
+    )
+    if cfg.resume:
+        step, optimizer, lr_scheduler = load_training_state(
+            cfg.checkpoint_path, optimizer, lr_scheduler
+        )
+        sampler.load_state_dict(
+            compute_sampler_state(
+                step,
+                len(sampler),
+                load_training_batch_size(cfg.checkpoint_path) or cfg.batch_size,
+                load_training_num_processes(cfg.checkpoint_path) or accelerator.num_processes,
+            )
+        )
+    dataloader = torch.utils.data.DataLoader(
+        dataset,
+        batch_size=cfg.batch_size,
+        sampler=sampler,
+        num_workers=cfg.num_workers,
+        generator=torch.Generator().manual_seed(cfg.seed),
+        pin_memory=device.type == "cuda",
+        drop_last=False,
+    )
+    model, optimizer, dataloader, lr_scheduler = accelerator.prepare(
+        PerSampleLossModel(policy), optimizer, dataloader, lr_scheduler
+    )
+    model.train()
+
+    checkpoints = cfg.output_dir / CHECKPOINTS_DIR
+
+    def save(at_step: int) -> None:
+        if is_main:
+            save_checkpoint_atomically(
+                get_step_checkpoint_dir(cfg.output_dir, cfg.steps, at_step),
+                step=at_step,
+                cfg=cfg,
+                policy=accelerator.unwrap_model(model).policy,
+                optimizer=optimizer,
+                scheduler=lr_scheduler,
+                preprocessor=preprocessor,
+                postprocessor=postprocessor,
+                num_processes=accelerator.num_processes,
+                batch_size=cfg.batch_size,
+            )
+        accelerator.wait_for_everyone()
+
+    progbar = tqdm(total=cfg.steps, initial=step, desc="srpo-train", disable=not is_main)
+    dl_iter = cycle(dataloader)
+    last_saved = step
+    while step < cfg.steps:
+        batch = next(dl_iter)
+        weights, _ = weighter.compute_batch_weights(batch)
+        for key in dataset.meta.camera_keys:
+            if key in batch and batch[key].dtype == torch.uint8:
+                batch[key] = batch[key].to(torch.float32) / 255.0
+        batch = preprocessor(batch)
+
+        with accelerator.autocast():
+            per_sample_loss, metrics = model(batch)
+        # Global weighted mean: DDP averages gradients over ranks, hence the num_processes factor.
+        all_weights = accelerator.gather(weights.detach())
+        weighted_sum = (weights * per_sample_loss).sum()
+        loss = weighted_sum * accelerator.num_processes / all_weights.sum().clamp_min(1e-12)
+        all_losses = accelerator.gather(loss.detach().reshape(1))
+        if not torch.isfinite(all_losses).all():
+            params_ok = all(torch.isfinite(p).all() for p in model.parameters())
+            if params_ok and step > last_saved:
+                save(step)  # weights after `step` finite updates are still good
+                last_saved = step
+            raise NonFiniteLossError(
+                f"non-finite loss {all_losses.tolist()} at step {step + 1}; stopped. Last good "
+                f"checkpoint: {checkpoints / LAST_CHECKPOINT_LINK if last_saved else 'none'}. "
+                "Lower --optimizer.lr or check the dataset / progress file."
+            )
+
+        accelerator.backward(loss)
+        grad_norm = accelerator.clip_grad_norm_(model.parameters(), cfg.optimizer.grad_clip_norm)
+        optimizer.step()
+        optimizer.zero_grad()
+        if lr_scheduler is not None:
+            lr_scheduler.step()
+        step += 1
+
+        progbar.update(1)
+        progbar.set_postfix(
+            loss=f"{all_losses.mean().item():.4f}",
+            ess=f"{effective_sample_size(all_weights):.1f}/{len(all_weights)}",
+        )
+        if is_main and cfg.log_freq > 0 and step % cfg.log_freq == 0:
+            logging.info(
+                f"step {step} loss {all_losses.mean().item():.4f} grad_norm {grad_norm:.3f} "
+                f"ess {effective_sample_size(all_weights):.1f}/{len(all_weights)} {metrics}"
+            )
+        if cfg.save_checkpoint and should_save_checkpoint(step, cfg.save_freq, cfg.steps):
+            save(step)
+            last_saved = step
+    progbar.close()
+    accelerator.end_training()
+    return checkpoints / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
+
+
+def resume_argv(argv: list[str]) -> list[str]:
+    """`--resume=true --output_dir=OUT` resumes OUT's last checkpoint (LeRobot's --config_path)."""
+    if parser.parse_arg("resume", argv) not in ("true", "True", "1") or parser.parse_arg(
+        "config_path", argv
+    ):
+        return argv
+    output_dir = parser.parse_arg("output_dir", argv)
+    if output_dir is None:
+        raise ValueError("--resume=true needs --output_dir=OUT (the run to continue)")
+    config = Path(output_dir) / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
+    config = config / TRAIN_CONFIG_NAME
+    if not config.is_file():
+        raise FileNotFoundError(f"No checkpoint to resume: {config} does not exist")
+    return [*argv, f"--config_path={config}"]
+
+
+def main() -> None:
+    # LeRobot's config parser reads sys.argv, so the resume shorthand is expanded in place.
+    sys.argv[1:] = resume_argv(sys.argv[1:])
+    train()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,214 @@
+"""Per-sample loss weights for offline training, looked up by the dataset's global frame `index`.
+
+Registry `WEIGHTINGS`: `awr` (SRPO advantages, one-step AWR), `bc` (all frames, weight 1),
+`filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for comparison).
+Every weighter implements LeRobot's `SampleWeighter` interface, so the trainer treats them alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from lerobot.datasets import LeRobotDatasetMetadata
+from lerobot.utils.sample_weighting import SampleWeighter
+
+PROGRESS_FILENAME = "srpo_progress.parquet"
+PROGRESS_COLUMNS = (
+    "index",
+    "episode_index",
+    "frame_index",
+    "progress",
+    "delta",
+    "advantage",
+    "progress_sparse",
+    "progress_dense",
+)
+SCORE_HINT = "run `srpo-score --dataset.root={root}` on this dataset to (re)write it"
+
+
+class ProgressFileError(ValueError):
+    """The progress file is missing or does not describe the dataset being trained on."""
+
+
+@dataclass
+class AWRConfig:
+    """Advantage-weighted regression: w = min(exp(A / beta), max_weight) (AWR paper convention)."""
+
+    beta: float = 1.0
+    max_weight: float = 20.0
+
+    def __post_init__(self) -> None:
+        if not self.beta > 0:
+            raise ValueError(f"--awr.beta must be > 0 (the AWR temperature), got {self.beta}")
+        if not self.max_weight > 0:
+            raise ValueError(f"--awr.max_weight must be > 0 (weight clip), got {self.max_weight}")
+
+
+@dataclass
+class RABCConfig:
+    """LeRobot RA-BC: thresholded progress increase over one action chunk."""
+
+    head_mode: str = "sparse"  # reads the `progress_<head_mode>` column
+    kappa: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.head_mode not in ("sparse", "dense"):
+            raise ValueError(
+                f"--rabc.head_mode must be 'sparse' or 'dense', got {self.head_mode!r}"
+            )
+
+
+@dataclass
+class WeightingContext:
+    """What a weighting may read: the dataset metadata, its progress file and the policy's chunk."""
+
+    meta: LeRobotDatasetMetadata
+    progress_path: Path
+    chunk_size: int
+    device: torch.device
+    awr: AWRConfig
+    rabc: RABCConfig
+
+
+def dataset_frames(meta: LeRobotDatasetMetadata) -> tuple[np.ndarray, np.ndarray]:
+    """Global frame `index` and `episode_index` of every frame, from the episode table."""
+    starts = np.asarray(meta.episodes["dataset_from_index"], dtype=np.int64)
+    ends = np.asarray(meta.episodes["dataset_to_index"], dtype=np.int64)
+    episodes = np.asarray(meta.episodes["episode_index"], dtype=np.int64)
+    index = np.concatenate([np.arange(s, e) for s, e in zip(starts, ends, strict=True)])
+    episode_index = np.repeat(episodes, ends - starts)
+    return index, episode_index
+
+
+def load_progress(path: Path, meta: LeRobotDatasetMetadata) -> pd.DataFrame:
+    """Read `srpo_progress.parquet`, sorted by `index`, after checking it matches the dataset."""
+    hint = SCORE_HINT.format(root=meta.root)
+    if not path.is_file():
+        raise ProgressFileError(f"No progress file at {path}: {hint}.")
+    progress = pd.read_parquet(path)
+    missing = [c for c in PROGRESS_COLUMNS if c not in progress.columns]
+    if missing:
+        raise ProgressFileError(f"{path} lacks columns {missing}: {hint}.")
+    progress = progress.sort_values("index", kind="stable").reset_index(drop=True)
+    index, episode_index = dataset_frames(meta)
+    if len(progress) != len(index):
+        raise ProgressFileError(
+            f"{path} has {len(progress)} rows but the dataset at {meta.root} has {len(index)} "
+            f"frames: it was scored on another dataset; {hint}."
+        )
+    if not (
+        np.array_equal(progress["index"].to_numpy(), index)
+        and np.array_equal(progress["episode_index"].to_numpy(), episode_index)
+    ):
+        raise ProgressFileError(
+            f"{path} has frame indices / episode indices that differ from the dataset at "
+            f"{meta.root}: it was scored on another dataset; {hint}."
+        )
+    if not np.isfinite(progress["advantage"].to_numpy()).all():
+        raise ProgressFileError(f"{path} has non-finite advantages: {hint}.")
+    return progress
+
+
+def success_episodes(meta: LeRobotDatasetMetadata) -> list[int]:
+    """Episodes whose per-episode `success` metadata is true (as written by srpo-record)."""
+    if "success" not in meta.episodes.column_names:
+        raise ValueError(
+            f"The dataset at {meta.root} has no per-episode `success` column in meta/episodes; "
+            "record it with srpo-record, or use --weighting=bc."
+        )
+    episodes = [
+        int(ep)
+        for ep, ok in zip(meta.episodes["episode_index"], meta.episodes["success"], strict=True)
+        if ok
+    ]
+    if not episodes:
+        raise ValueError(f"The dataset at {meta.root} has no successful episode for filtered_bc.")
+    return episodes
+
+
+def awr_weights(advantage: np.ndarray, beta: float, max_weight: float) -> np.ndarray:
+    """min(exp(A / beta), max_weight); an overflow to inf is clipped like any large weight."""
+    with np.errstate(over="ignore"):
+        return np.minimum(np.exp(advantage / beta), max_weight)
+
+
+def effective_sample_size(weights: torch.Tensor | np.ndarray) -> float:
+    """Kish's effective sample size (sum w)^2 / sum w^2: how many equally weighted samples."""
+    w = torch.as_tensor(weights, dtype=torch.float64)
+    return float(w.sum() ** 2 / (w.square().sum()).clamp_min(1e-300))
+
+
+class IndexedWeights(SampleWeighter):
+    """A fixed weight per dataset frame, looked up by the batch's global `index`."""
+
+    def __init__(self, name: str, index: np.ndarray, weights: np.ndarray, device: torch.device):
+        self.name = name
+        table = torch.full((int(index.max()) + 1,), float("nan"), dtype=torch.float32)
+        table[torch.as_tensor(index)] = torch.as_tensor(weights, dtype=torch.float32)
+        self.table = table.to(device)
+        self.weights = weights
+
+    def compute_batch_weights(self, batch: dict) -> tuple[torch.Tensor, dict]:
+        weights = self.table[batch["index"].to(self.table.device, torch.long)]
+        if torch.isnan(weights).any():
+            raise KeyError(f"{self.name}: batch holds frame indices that have no weight")
+        return weights, {"mean_weight": float(weights.mean())}
+
+    def get_stats(self) -> dict:
+        return {
+            "type": self.name,
+            "num_frames": len(self.weights),
+            "ess_fraction": effective_sample_size(self.weights) / len(self.weights),
+        }
+
+
+def make_awr(ctx: WeightingContext) -> SampleWeighter:
+    progress = load_progress(ctx.progress_path, ctx.meta)
+    weights = awr_weights(progress["advantage"].to_numpy(), ctx.awr.beta, ctx.awr.max_weight)
+    return IndexedWeights("awr", progress["index"].to_numpy(), weights, ctx.device)
+
+
+def make_uniform(ctx: WeightingContext) -> SampleWeighter:
+    index, _ = dataset_frames(ctx.meta)
+    return IndexedWeights("bc", index, np.ones(len(index)), ctx.device)
+
+
+def make_rabc(ctx: WeightingContext) -> SampleWeighter:
+    from lerobot.rewards.sarm.rabc import RABCWeights
+
+    load_progress(ctx.progress_path, ctx.meta)  # same checks as awr before LeRobot reads it
+    return RABCWeights(
+        progress_path=ctx.progress_path,
+        chunk_size=ctx.chunk_size,
+        head_mode=ctx.rabc.head_mode,
+        kappa=ctx.rabc.kappa,
+        device=ctx.device,
+    )
+
+
+@dataclass(frozen=True)
+class Weighting:
+    """A registered weighting: how to build its weighter and whether it trains on successes only."""
+
+    make: Callable[[WeightingContext], SampleWeighter]
+    successes_only: bool = False
+
+
+WEIGHTINGS: dict[str, Weighting] = {
+    "awr": Weighting(make_awr),
+    "bc": Weighting(make_uniform),
+    "filtered_bc": Weighting(make_uniform, successes_only=True),
+    "rabc": Weighting(make_rabc),
+}
+
+
+def get_weighting(name: str) -> Weighting:
+    """The registered weighting `name`, or an error listing the known ones."""
+    if name not in WEIGHTINGS:
+        raise ValueError(f"Unknown --weighting={name!r}; known weightings: {', '.join(WEIGHTINGS)}")
+    return WEIGHTINGS[name]

@@ -1,0 +1,147 @@
+"""Sample weightings: formulas, lookup by dataset index, and checks of the progress file."""
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
+from srpo_lerobot.weighting import (
+    AWRConfig,
+    ProgressFileError,
+    RABCConfig,
+    WeightingContext,
+    awr_weights,
+    effective_sample_size,
+    get_weighting,
+    load_progress,
+)
+
+LENGTHS = (5, 7)  # two episodes
+
+
+def fake_meta(root: Path) -> SimpleNamespace:
+    """The parts of LeRobotDatasetMetadata the weightings read: root and the episode table."""
+    ends = np.cumsum(LENGTHS)
+    return SimpleNamespace(
+        root=root,
+        episodes={
+            "episode_index": [0, 1],
+            "dataset_from_index": [0, int(ends[0])],
+            "dataset_to_index": [int(e) for e in ends],
+        },
+    )
+
+
+def progress_table(advantage: np.ndarray, progress: np.ndarray | None = None) -> pd.DataFrame:
+    episode_index = np.repeat([0, 1], LENGTHS)
+    frame_index = np.concatenate([np.arange(n) for n in LENGTHS])
+    progress = np.linspace(0, 1, len(advantage)) if progress is None else progress
+    return pd.DataFrame(
+        {
+            "index": np.arange(len(advantage)),
+            "episode_index": episode_index,
+            "frame_index": frame_index,
+            "progress": progress,
+            "delta": np.diff(progress, prepend=0.0),
+            "advantage": advantage,
+            "progress_sparse": progress,
+            "progress_dense": progress,
+        }
+    )
+
+
+def context(root: Path, **overrides) -> WeightingContext:
+    fields = {
+        "meta": fake_meta(root),
+        "progress_path": root / "srpo_progress.parquet",
+        "chunk_size": 2,
+        "device": torch.device("cpu"),
+        "awr": AWRConfig(),
+        "rabc": RABCConfig(),
+    }
+    return WeightingContext(**{**fields, **overrides})
+
+
+@given(st.lists(st.floats(-50, 50), min_size=1, max_size=20), st.floats(0.05, 10))
+def test_awr_weight_is_clipped_exponentiated_advantage(advantages, beta):
+    a = np.array(advantages)
+    w = awr_weights(a, beta=beta, max_weight=20.0)
+    with np.errstate(over="ignore"):
+        np.testing.assert_allclose(w, np.minimum(np.exp(a / beta), 20.0), rtol=1e-12)
+
+
+def test_awr_weights_do_not_overflow():
+    assert awr_weights(np.array([1e6, -1e6]), beta=1.0, max_weight=20.0).tolist() == [20.0, 0.0]
+
+
+def test_effective_sample_size():
+    assert effective_sample_size(torch.ones(8)) == pytest.approx(8.0)
+    assert effective_sample_size(torch.tensor([1.0, 0.0, 0.0])) == pytest.approx(1.0)
+    assert effective_sample_size(torch.tensor([2.0, 1.0])) == pytest.approx(9 / 5)
+
+
+def test_awr_looks_weights_up_by_dataset_index(tmp_path):
+    """Row order in the file does not matter; the batch's `index` selects each weight."""
+    advantage = np.linspace(-2, 2, sum(LENGTHS))
+    progress_table(advantage).sample(frac=1.0, random_state=0).to_parquet(
+        tmp_path / "srpo_progress.parquet"
+    )
+    weighter = get_weighting("awr").make(context(tmp_path, awr=AWRConfig(beta=0.5)))
+    index = torch.tensor([11, 0, 5, 5])
+    weights, _ = weighter.compute_batch_weights({"index": index})
+    expected = np.minimum(np.exp(advantage[index.numpy()] / 0.5), 20.0)
+    np.testing.assert_allclose(weights.numpy(), expected, rtol=1e-6)
+
+
+def test_bc_weights_every_frame_equally_without_a_progress_file(tmp_path):
+    weighter = get_weighting("bc").make(context(tmp_path))
+    weights, _ = weighter.compute_batch_weights({"index": torch.arange(12)})
+    assert weights.tolist() == [1.0] * 12
+    assert get_weighting("filtered_bc").successes_only and not get_weighting("bc").successes_only
+
+
+def test_rabc_is_lerobots_thresholded_progress_delta(tmp_path):
+    """Frames whose progress rises over the next chunk weigh 1, falling ones 0 (LeRobot RA-BC)."""
+    progress = np.concatenate([np.linspace(0, 1, LENGTHS[0]), np.linspace(1, 0, LENGTHS[1])])
+    progress_table(np.zeros(sum(LENGTHS)), progress).to_parquet(tmp_path / "srpo_progress.parquet")
+    weighter = get_weighting("rabc").make(context(tmp_path))
+    weights, _ = weighter.compute_batch_weights({"index": torch.tensor([0, 1, 5, 6])})
+    assert weights[:2].min() > 0 and weights[2:].max() == 0
+
+
+def test_missing_progress_file_says_to_run_srpo_score(tmp_path):
+    for name in ("awr", "rabc"):
+        with pytest.raises(ProgressFileError, match="srpo-score"):
+            get_weighting(name).make(context(tmp_path))
+
+
+@pytest.mark.parametrize(
+    "corrupt",
+    [
+        lambda t: t.iloc[:-1],  # another dataset: fewer frames
+        lambda t: t.assign(index=t["index"] + 1),  # another dataset: shifted indices
+        lambda t: t.assign(episode_index=0),  # another dataset: other episodes
+        lambda t: t.drop(columns="advantage"),
+        lambda t: t.assign(advantage=np.nan),
+    ],
+    ids=["length", "index", "episode", "column", "nan"],
+)
+def test_progress_file_from_another_dataset_is_refused(tmp_path, corrupt):
+    corrupt(progress_table(np.zeros(sum(LENGTHS)))).to_parquet(tmp_path / "srpo_progress.parquet")
+    with pytest.raises(ProgressFileError, match="srpo-score"):
+        load_progress(tmp_path / "srpo_progress.parquet", fake_meta(tmp_path))
+
+
+def test_unknown_weighting_lists_known_ones():
+    with pytest.raises(ValueError, match="awr, bc, filtered_bc, rabc"):
+        get_weighting("ppo")
+
+
+def test_awr_config_rejects_non_positive_temperature():
+    with pytest.raises(ValueError, match="beta"):
+        AWRConfig(beta=0.0)
