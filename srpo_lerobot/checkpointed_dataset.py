@@ -1,0 +1,219 @@
+"""A LeRobotDataset v3 written in committed segments, so an interrupted recording keeps every
+committed episode readable and a resumed one continues exactly where the last commit ended.
+
+LeRobot keeps its parquet writers open until `finalize()` and bumps meta/info.json at every
+`save_episode()`, so a killed process leaves a dataset that does not load. Here every commit
+finalizes the dataset, adds the per-episode labels to meta/episodes and then atomically writes
+meta/srpo_record.json (the commit point: the recipe, the committed files and meta contents).
+Reopening rolls anything newer than that back. LeRobot starts new data, video and episode files
+after every `resume`, so committed files are never rewritten by later segments.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+from lerobot.datasets import LeRobotDataset
+from lerobot.utils.utils import SuppressProgressBars
+
+logger = logging.getLogger(__name__)
+
+STATE_PATH = "meta/srpo_record.json"
+COMMITTED_DIRS = ("data", "videos", "meta/episodes")
+VIDEO_BACKEND = "pyav"  # torchcodec cannot load on these machines
+
+
+def write_atomically(path: Path, data: bytes) -> None:
+    """Write `data` to `path` through a temp file + os.replace: readers see old or new, never half."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+class CheckpointedDataset:
+    """Append-only episode writer over `LeRobotDataset` with crash-safe commits."""
+
+    def __init__(self, dataset: LeRobotDataset, root: Path, repo_id: str, state: dict[str, Any]):
+        self._dataset = dataset
+        self.root = root
+        self.repo_id = repo_id
+        self._state = state
+        self._pending_labels: dict[int, dict[str, Any]] = {}
+
+    @classmethod
+    def create(
+        cls,
+        root: Path,
+        repo_id: str,
+        fps: int,
+        features: dict,
+        recipe: dict[str, Any],
+        robot_type: str,
+    ) -> CheckpointedDataset:
+        """A new, empty dataset at `root` (which must not exist) recorded from `recipe`."""
+        if root.exists():
+            raise FileExistsError(f"{root} already exists; it is never overwritten")
+        dataset = LeRobotDataset.create(
+            repo_id,
+            fps=fps,
+            features=features,
+            root=root,
+            robot_type=robot_type,
+            use_videos=True,
+            video_backend=VIDEO_BACKEND,
+            streaming_encoding=True,
+        )
+        writer = cls(
+            dataset, root, repo_id, {"recipe": recipe, "episodes": 0, "frames": 0, "files": []}
+        )
+        writer._write_state()
+        return writer
+
+    @classmethod
+    def resume(cls, root: Path, repo_id: str, recipe: dict[str, Any]) -> CheckpointedDataset:
+        """Reopen a dataset this class wrote, rolling back anything after its last commit.
+
+        `recipe` must equal the stored one (same seed, mix, sizes...), otherwise the resumed
+        episodes would not continue the same dataset.
+        """
+        state_path = root / STATE_PATH
+        if not state_path.is_file():
+            raise FileNotFoundError(
+                f"{root} has no {STATE_PATH}, so it was not written by srpo-record (or never "
+                "committed); refusing to append to it. Choose a new --dataset.root."
+            )
+        state = json.loads(state_path.read_text())
+        mismatched = {
+            key: (state["recipe"].get(key), value)
+            for key, value in recipe.items()
+            if state["recipe"].get(key) != value
+        }
+        if mismatched:
+            details = "; ".join(
+                f"{k}: stored {old!r}, asked {new!r}" for k, (old, new) in mismatched.items()
+            )
+            raise ValueError(
+                f"cannot resume {root} with a different recipe ({details}). Resume with the stored "
+                "values or record into a new --dataset.root."
+            )
+        removed = cls._roll_back(root, state)
+        if removed:
+            logger.warning(
+                "rolled %s back to its last commit (%d episodes): removed %s",
+                root,
+                state["episodes"],
+                removed,
+            )
+        dataset = LeRobotDataset.resume(
+            repo_id, root=root, video_backend=VIDEO_BACKEND, streaming_encoding=True
+        )
+        return cls(dataset, root, repo_id, state)
+
+    @property
+    def committed_episodes(self) -> int:
+        return self._state["episodes"]
+
+    @property
+    def num_episodes(self) -> int:
+        """Episodes saved so far, committed or not."""
+        return self._state["episodes"] + len(self._pending_labels)
+
+    def add_episode(self, frames: dict[str, np.ndarray], task: str, labels: dict[str, Any]) -> None:
+        """Save one episode (`frames`: feature name -> (T, ...) array) with per-episode `labels`,
+        which become meta/episodes columns at the next commit."""
+        length = len(frames["action"])
+        for t in range(length):
+            self._dataset.add_frame(
+                {key: values[t] for key, values in frames.items()} | {"task": task}
+            )
+        with SuppressProgressBars():  # `datasets` prints a progress bar per saved episode
+            self._dataset.save_episode()
+        self._pending_labels[self.num_episodes] = labels
+
+    def commit(self, reopen: bool = True) -> None:
+        """Make every saved episode durable and readable; `reopen=False` ends the recording."""
+        self._dataset.finalize()
+        previous_files = set(self._state["files"])
+        new_episode_files = [
+            path
+            for path in sorted((self.root / "meta/episodes").glob("*/*.parquet"))
+            if path.relative_to(self.root).as_posix() not in previous_files
+        ]
+        for path in new_episode_files:
+            self._add_labels(path)
+        self._state["episodes"] = self._dataset.meta.total_episodes
+        self._state["frames"] = self._dataset.meta.total_frames
+        self._state["files"] = sorted(
+            path.relative_to(self.root).as_posix()
+            for directory in COMMITTED_DIRS
+            for path in (self.root / directory).rglob("*")
+            if path.is_file()
+        )
+        self._write_state()
+        self._pending_labels.clear()
+        if reopen:
+            self._dataset = LeRobotDataset.resume(
+                self.repo_id, root=self.root, video_backend=VIDEO_BACKEND, streaming_encoding=True
+            )
+
+    def _add_labels(self, path: Path) -> None:
+        table = pq.read_table(path)
+        episode_indices = table.column("episode_index").to_pylist()
+        missing = [i for i in episode_indices if i not in self._pending_labels]
+        if missing:
+            raise RuntimeError(f"{path} holds episodes {missing} that have no labels to commit")
+        for name in self._pending_labels[episode_indices[0]]:
+            values = [self._pending_labels[i][name] for i in episode_indices]
+            table = table.append_column(name, pa.array(values))
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink, compression="snappy")
+        write_atomically(path, sink.getvalue().to_pybytes())
+
+    def _write_state(self) -> None:
+        meta = self.root / "meta"
+        stats = meta / "stats.json"
+        tasks = self._dataset.meta.tasks
+        self._state["info_json"] = (meta / "info.json").read_text()
+        self._state["stats_json"] = stats.read_text() if stats.is_file() else None
+        self._state["tasks"] = [] if tasks is None else tasks.index.tolist()
+        write_atomically(self.root / STATE_PATH, json.dumps(self._state, indent=1).encode())
+
+    @staticmethod
+    def _roll_back(root: Path, state: dict[str, Any]) -> list[str]:
+        """Delete files written after the last commit and restore its meta files."""
+        committed = set(state["files"])
+        removed = []
+        for directory in COMMITTED_DIRS:
+            for path in sorted((root / directory).rglob("*")):
+                if path.is_file() and path.relative_to(root).as_posix() not in committed:
+                    path.unlink()
+                    removed.append(path.relative_to(root).as_posix())
+        # Frame images and encoder temp dirs of an episode that was being saved.
+        for path in [root / "images", *root.glob("tmp*")]:
+            if path.is_dir():
+                shutil.rmtree(path)
+                removed.append(path.relative_to(root).as_posix() + "/")
+        meta = root / "meta"
+        write_atomically(meta / "info.json", state["info_json"].encode())
+        if state["stats_json"] is not None:
+            write_atomically(meta / "stats.json", state["stats_json"].encode())
+        else:
+            (meta / "stats.json").unlink(missing_ok=True)
+        if state["tasks"]:
+            tasks = pd.DataFrame(
+                {"task_index": range(len(state["tasks"]))},
+                index=pd.Index(state["tasks"], name="task"),
+            )
+            write_atomically(meta / "tasks.parquet", tasks.to_parquet())
+        else:
+            (meta / "tasks.parquet").unlink(missing_ok=True)
+        return removed
