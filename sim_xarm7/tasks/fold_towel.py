@@ -124,12 +124,18 @@ class FoldTowel(Task):
         self.moved_corner, self.target_corner = (
             (LEFT_CORNER, RIGHT_CORNER) if side == "left" else (RIGHT_CORNER, LEFT_CORNER)
         )
-        self.description = f"fold the towel in half diagonally: bring its {side} corner onto its {other} corner"
+        self.description = (
+            f"fold the towel in half diagonally: bring its {side} corner onto its {other} corner"
+        )
         vertices = self.vertices()
         self.initial_vertices = vertices
         self._fold_line0 = float(np.linalg.norm(np.subtract(*vertices[list(FOLD_LINE_CORNERS)])))
-        self._reach0 = max(float(np.linalg.norm(self.tcp_position() - vertices[self.moved_corner])), 1e-6)
-        self._carry0 = float(np.linalg.norm(vertices[self.moved_corner, :2] - vertices[self.target_corner, :2]))
+        self._reach0 = max(
+            float(np.linalg.norm(self.tcp_position() - vertices[self.moved_corner])), 1e-6
+        )
+        self._carry0 = float(
+            np.linalg.norm(vertices[self.moved_corner, :2] - vertices[self.target_corner, :2])
+        )
 
     # The pinch grasp ---------------------------------------------------------------------------
 
@@ -170,7 +176,9 @@ class FoldTowel(Task):
                 gripper_pos = self.data.xpos[self._gripper_body]
                 gripper_rot = self.data.xmat[self._gripper_body].reshape(3, 3)
                 self.model.eq_obj2id[self._pinch] = body
-                self.model.eq_data[self._pinch, :3] = gripper_rot.T @ (self.vertices()[vertex] - gripper_pos)
+                self.model.eq_data[self._pinch, :3] = gripper_rot.T @ (
+                    self.vertices()[vertex] - gripper_pos
+                )
                 self.model.eq_data[self._pinch, 3:6] = 0.0  # a flex vertex sits at its body origin
                 self.data.eq_active[self._pinch] = 1
         elif not closed:
@@ -180,13 +188,17 @@ class FoldTowel(Task):
     # Detector and progress ---------------------------------------------------------------------
 
     def _corner_gap(self, vertices: np.ndarray) -> float:
-        return float(np.linalg.norm(vertices[self.moved_corner, :2] - vertices[self.target_corner, :2]))
+        return float(
+            np.linalg.norm(vertices[self.moved_corner, :2] - vertices[self.target_corner, :2])
+        )
 
     def is_folded(self) -> bool:
         """Corner-distance detector: moved corner on the (unmoved) target corner, cloth not bunched."""
         cfg = self.config
         v = self.vertices()
-        target_shift = np.linalg.norm(v[self.target_corner] - self.initial_vertices[self.target_corner])
+        target_shift = np.linalg.norm(
+            v[self.target_corner] - self.initial_vertices[self.target_corner]
+        )
         fold_line = np.linalg.norm(np.subtract(*v[list(FOLD_LINE_CORNERS)]))
         return bool(
             self._corner_gap(v) < cfg.corner_on_corner
@@ -218,7 +230,9 @@ class FoldTowel(Task):
         if stage == 0:
             return 1.0 - np.linalg.norm(self.tcp_position() - v[self.moved_corner]) / self._reach0
         if stage == 2:
-            return (v[self.moved_corner, 2] - self.initial_vertices[self.moved_corner, 2]) / cfg.lift_height
+            return (
+                v[self.moved_corner, 2] - self.initial_vertices[self.moved_corner, 2]
+            ) / cfg.lift_height
         if stage == 3:
             return 1.0 - self._corner_gap(v) / self._carry0
         if stage == 4:
