@@ -1,0 +1,130 @@
+"""Progress Reward Benchmark metrics (SRPO paper, appendix A), per task and averaged over tasks.
+
+Choices the paper leaves open, fixed here:
+- SC: Spearman(frame index, progress) per success episode, averaged over the task's successes.
+- Mono: share of steps t with progress[t+1] > progress[t], per success episode, averaged.
+- MMD: biased squared MMD between the final progress of successes and of failures, RBF kernel
+  k(x, y) = exp(-(x - y)^2 / (2 h^2)) with the median heuristic h = median |x_i - x_j| over the
+  pooled finals (h = 1 when that median is 0).
+- JSD: Jensen-Shannon divergence (natural log, max ln 2) between histograms of all per-step
+  progress values of successes and of failures, `JSD_BINS` equal bins on [0, 1].
+- SMD: (mean_s - mean_f) / pooled std of final progress (pooled std floored at `SMD_STD_FLOOR`,
+  since successes all end at exactly 1).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.stats import spearmanr
+
+JSD_BINS = 20
+SMD_STD_FLOOR = 1e-6
+
+
+def _spearman(x: np.ndarray, y: np.ndarray) -> float:
+    if len(x) < 2 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return float("nan")
+    return float(spearmanr(x, y).statistic)
+
+
+def temporal_correlation(curves: Sequence[np.ndarray]) -> float:
+    """SC: mean Spearman correlation between frame index and progress (constant curves -> 0)."""
+    values = [_spearman(np.arange(len(c)), np.asarray(c)) for c in curves if len(c) > 1]
+    return float(np.mean([0.0 if np.isnan(v) else v for v in values])) if values else float("nan")
+
+
+def monotonicity(curves: Sequence[np.ndarray]) -> float:
+    """Mono: mean share of steps where progress strictly increases."""
+    values = [float(np.mean(np.diff(c) > 0)) for c in curves if len(c) > 1]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def rbf_mmd2(x: np.ndarray, y: np.ndarray) -> float:
+    """Biased squared MMD with an RBF kernel, bandwidth by the median heuristic."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if len(x) == 0 or len(y) == 0:
+        return float("nan")
+    pooled = np.concatenate([x, y])
+    gaps = np.abs(pooled[:, None] - pooled[None, :])
+    h = float(np.median(gaps[np.triu_indices(len(pooled), k=1)])) if len(pooled) > 1 else 0.0
+    h = h if h > 0 else 1.0
+
+    def k(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.exp(-((a[:, None] - b[None, :]) ** 2) / (2 * h * h)).mean())
+
+    return k(x, x) + k(y, y) - 2 * k(x, y)
+
+
+def jensen_shannon(x: np.ndarray, y: np.ndarray, bins: int = JSD_BINS) -> float:
+    """JSD (nats) between histograms of two samples of progress values on [0, 1]."""
+    if len(x) == 0 or len(y) == 0:
+        return float("nan")
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    p = np.histogram(np.clip(x, 0, 1), edges)[0].astype(np.float64)
+    q = np.histogram(np.clip(y, 0, 1), edges)[0].astype(np.float64)
+    p, q = p / p.sum(), q / q.sum()
+    m = 0.5 * (p + q)
+
+    def kl(a: np.ndarray) -> float:
+        nz = a > 0
+        return float((a[nz] * np.log(a[nz] / m[nz])).sum())
+
+    return 0.5 * kl(p) + 0.5 * kl(q)
+
+
+def standardised_mean_difference(x: np.ndarray, y: np.ndarray) -> float:
+    """SMD: (mean_x - mean_y) / pooled std (ddof 1 per group)."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    n, m = len(x), len(y)
+    if n == 0 or m == 0 or n + m < 3:
+        return float("nan")
+    var_x = x.var(ddof=1) if n > 1 else 0.0
+    var_y = y.var(ddof=1) if m > 1 else 0.0
+    pooled = np.sqrt(((n - 1) * var_x + (m - 1) * var_y) / (n + m - 2))
+    return float((x.mean() - y.mean()) / max(pooled, SMD_STD_FLOOR))
+
+
+def ground_truth_spearman(curves: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> float:
+    """Mean per-episode Spearman between predicted and ground-truth progress (flat truths skipped)."""
+    values = [_spearman(np.asarray(t), np.asarray(c)) for c, t in zip(curves, truths, strict=True)]
+    values = [v for v in values if not np.isnan(v)]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def task_metrics(
+    success_curves: Sequence[np.ndarray],
+    failure_curves: Sequence[np.ndarray],
+    success_truths: Sequence[np.ndarray] | None = None,
+    failure_truths: Sequence[np.ndarray] | None = None,
+) -> dict[str, float]:
+    """All benchmark metrics for one task's episodes."""
+    finals_s = np.array([c[-1] for c in success_curves])
+    finals_f = np.array([c[-1] for c in failure_curves])
+    steps_s = np.concatenate(success_curves) if success_curves else np.zeros(0)
+    steps_f = np.concatenate(failure_curves) if failure_curves else np.zeros(0)
+    out = {
+        "SC": temporal_correlation(success_curves),
+        "Mono": monotonicity(success_curves),
+        "MMD": rbf_mmd2(finals_s, finals_f),
+        "JSD": jensen_shannon(steps_s, steps_f),
+        "SMD": standardised_mean_difference(finals_s, finals_f),
+        "n_success": len(success_curves),
+        "n_failure": len(failure_curves),
+    }
+    if success_truths is not None:
+        out["GT_spearman_success"] = ground_truth_spearman(success_curves, success_truths)
+    if failure_truths is not None:
+        out["GT_spearman_failure"] = ground_truth_spearman(failure_curves, failure_truths)
+    return out
+
+
+def average_metrics(per_task: dict[str, dict[str, float]]) -> dict[str, float]:
+    """Mean over tasks of every metric (NaN tasks ignored)."""
+    keys = sorted({k for m in per_task.values() for k in m})
+    out = {}
+    for key in keys:
+        values = [m[key] for m in per_task.values() if key in m and not np.isnan(m[key])]
+        out[key] = float(np.mean(values)) if values else float("nan")
+    return out

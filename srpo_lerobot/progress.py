@@ -1,0 +1,98 @@
+"""Per-step self-referential progress R_t from prefix embeddings (SRPO paper, appendix B).
+
+Successes are measured against their own full-video embedding (min-max: farthest prefix -> 0,
+the whole video -> 1). Failures are measured against the nearest success-cluster centre and
+standardised against the task's failures: R_t = alpha * sigmoid((mu_f - d_t) / sigma_f), where
+mu_f, sigma_f are the mean and std of the failures' full-video distances, so a failure's final
+value equals the trajectory-level SRPO reward used online.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+AGGREGATIONS = ("mean", "last")
+METRICS = ("l2", "l1")
+
+
+def causal_prefix_embeddings(features: np.ndarray, aggregation: str = "mean") -> np.ndarray:
+    """Embedding of the context [0..t] for every t from per-step features, in O(T).
+
+    `mean` is a running mean (the mean-pooled video embedding of the prefix); `last` keeps the
+    current frame only (the paper's pixel baseline).
+    """
+    features = np.asarray(features, dtype=np.float64)
+    if features.ndim != 2 or len(features) == 0:
+        raise ValueError(f"features must be a non-empty (T, D) array, got shape {features.shape}")
+    if aggregation == "mean":
+        return np.cumsum(features, axis=0) / np.arange(1, len(features) + 1)[:, None]
+    if aggregation == "last":
+        return features
+    raise ValueError(f"Unknown aggregation {aggregation!r}; choose one of {AGGREGATIONS}.")
+
+
+def distances(embeddings: np.ndarray, references: np.ndarray, metric: str = "l2") -> np.ndarray:
+    """Distance of each row of `embeddings` (T, D) to its nearest row of `references` (K, D).
+
+    `l1` is the mean absolute difference per dimension (the pixel baseline's L1 per pixel).
+    """
+    embeddings = np.atleast_2d(np.asarray(embeddings, dtype=np.float64))
+    references = np.atleast_2d(np.asarray(references, dtype=np.float64))
+    if embeddings.shape[1] != references.shape[1]:
+        raise ValueError(
+            f"embedding width {embeddings.shape[1]} != reference width {references.shape[1]}"
+        )
+    out = np.empty((len(embeddings), len(references)))
+    for k, ref in enumerate(references):
+        diff = embeddings - ref
+        if metric == "l2":
+            out[:, k] = np.sqrt(np.einsum("td,td->t", diff, diff))
+        elif metric == "l1":
+            out[:, k] = np.abs(diff).mean(axis=1)
+        else:
+            raise ValueError(f"Unknown metric {metric!r}; choose one of {METRICS}.")
+    return out.min(axis=1)
+
+
+def success_progress(distance_to_own_video: np.ndarray) -> np.ndarray:
+    """Min-max normalised closeness to the episode's own full video: farthest -> 0, closest -> 1."""
+    d = np.asarray(distance_to_own_video, dtype=np.float64)
+    span = d.max() - d.min()
+    if span <= 0:
+        return np.ones_like(d)
+    return (d.max() - d) / span
+
+
+@dataclass(frozen=True)
+class FailureScale:
+    """Standardisation of distances to success for one task, fitted on its failures' videos."""
+
+    mean: float
+    std: float
+    count: int
+
+    @classmethod
+    def fit(cls, final_distances: np.ndarray) -> FailureScale:
+        """Mean and std of the failures' full-video distances.
+
+        With fewer than two failures (or identical distances) the std is undefined; the mean
+        itself is used as the scale, so z = 1 - d / mean (zero distance -> z = 1).
+        """
+        d = np.asarray(final_distances, dtype=np.float64)
+        if len(d) == 0:
+            raise ValueError("FailureScale.fit needs at least one failure distance")
+        mean = float(d.mean())
+        std = float(d.std()) if len(d) > 1 else 0.0
+        if std <= 1e-12 * max(abs(mean), 1.0):
+            std = max(abs(mean), 1e-12)
+        return cls(mean=mean, std=std, count=len(d))
+
+
+def failure_progress(
+    distance_to_success: np.ndarray, scale: FailureScale, alpha: float = 0.8
+) -> np.ndarray:
+    """alpha * sigmoid(z) with z = (mu_f - d) / sigma_f: closer than the typical failure -> z > 0."""
+    z = (scale.mean - np.asarray(distance_to_success, dtype=np.float64)) / scale.std
+    return alpha / (1.0 + np.exp(-np.clip(z, -500, 500)))

@@ -1,0 +1,184 @@
+"""Progress, increments, advantages, clusters and benchmark metrics: the pure-numpy core."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from srpo_lerobot.advantages import DeltaMoments, progress_delta, standardise
+from srpo_lerobot.clusters import ClusterConfig, fit_success_clusters
+from srpo_lerobot.metrics import (
+    average_metrics,
+    jensen_shannon,
+    monotonicity,
+    rbf_mmd2,
+    standardised_mean_difference,
+    task_metrics,
+    temporal_correlation,
+)
+from srpo_lerobot.progress import (
+    FailureScale,
+    causal_prefix_embeddings,
+    distances,
+    failure_progress,
+    success_progress,
+)
+
+finite = st.floats(-100, 100, allow_nan=False, width=32)
+
+
+@settings(max_examples=40, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(1, 30), st.integers(1, 6)), elements=finite))
+def test_running_mean_equals_mean_of_each_prefix(features):
+    prefix = causal_prefix_embeddings(features, "mean")
+    expected = np.stack([features[: t + 1].mean(axis=0) for t in range(len(features))])
+    np.testing.assert_allclose(prefix, expected, atol=1e-9)
+    np.testing.assert_array_equal(causal_prefix_embeddings(features, "last"), features)
+
+
+def test_prefix_embeddings_reject_bad_input():
+    with pytest.raises(ValueError, match="non-empty"):
+        causal_prefix_embeddings(np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="aggregation"):
+        causal_prefix_embeddings(np.zeros((2, 3)), "median")
+
+
+def test_distance_is_to_the_nearest_reference():
+    points = np.array([[0.0, 0.0], [10.0, 0.0]])
+    refs = np.array([[1.0, 0.0], [10.0, 3.0]])
+    np.testing.assert_allclose(distances(points, refs, "l2"), [1.0, 3.0])
+    np.testing.assert_allclose(distances(points, refs, "l1"), [0.5, 1.5])
+
+
+@settings(max_examples=40, deadline=None)
+@given(arrays(np.float64, st.integers(2, 40), elements=st.floats(0, 1e3)))
+def test_success_progress_spans_zero_to_one(d):
+    p = success_progress(d)
+    assert p.min() >= 0 and p.max() <= 1
+    if np.ptp(d) > 0:
+        assert p[np.argmax(d)] == 0 and p[np.argmin(d)] == 1
+
+
+def test_success_on_a_steady_path_rises_strictly_and_ends_at_one():
+    """A trajectory moving steadily through latent space gives a strictly rising curve to 1."""
+    t = np.linspace(0, 1, 50)[:, None]
+    features = np.hstack([t, np.sin(3 * t)])
+    prefix = causal_prefix_embeddings(features)
+    p = success_progress(distances(prefix, prefix[-1:]))
+    assert p[0] == 0 and p[-1] == 1
+    assert np.all(np.diff(p) > 0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    arrays(np.float64, st.integers(1, 30), elements=st.floats(0, 100)),
+    st.floats(0.05, 1.0),
+)
+def test_failure_progress_is_bounded_and_decreases_with_distance(d, alpha):
+    scale = FailureScale.fit(d)
+    grid = np.linspace(0, 2 * d.max() + 1, 20)
+    p = failure_progress(grid, scale, alpha)
+    assert np.all(p >= 0) and np.all(p <= alpha)
+    assert np.all(np.diff(p) <= 0)
+    np.testing.assert_allclose(failure_progress(np.array([scale.mean]), scale, alpha), alpha / 2)
+
+
+def test_failure_scale_with_one_failure_uses_its_distance():
+    scale = FailureScale.fit(np.array([4.0]))
+    assert scale.std == 4.0
+    assert failure_progress(np.array([0.0]), scale, 0.8)[0] == pytest.approx(0.8 / (1 + np.exp(-1)))
+
+
+def test_one_step_delta_sums_to_total_change_and_chunks_clamp_at_the_end():
+    r = np.array([0.0, 0.2, 0.1, 0.5, 1.0])
+    d = progress_delta(r)
+    assert d[0] == 0 and d.sum() == pytest.approx(r[-1] - r[0])
+    np.testing.assert_allclose(progress_delta(r, horizon=2), [0.1, 0.3, 0.9, 0.5, 0.0])
+    with pytest.raises(ValueError, match="horizon"):
+        progress_delta(r, -1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(arrays(np.float64, st.integers(0, 20), elements=finite), min_size=1, max_size=6))
+def test_streaming_moments_match_numpy_and_advantages_are_standard(chunks):
+    moments = DeltaMoments()
+    for c in chunks:
+        moments.update(c)
+    allv = np.concatenate(chunks)
+    if len(allv) == 0:
+        assert moments.count == 0
+        return
+    assert moments.mean == pytest.approx(allv.mean(), abs=1e-6)
+    assert moments.std == pytest.approx(allv.std(), abs=1e-6)
+    a = standardise(allv, moments)
+    if allv.std() > 1e-3:
+        assert a.mean() == pytest.approx(0, abs=1e-6) and a.std() == pytest.approx(1, abs=1e-6)
+
+
+def _blobs(rng, centres, n, spread):
+    return np.concatenate([rng.normal(c, spread, size=(n, len(c))) for c in centres])
+
+
+def test_dbscan_finds_two_strategies_and_reports_them():
+    rng = np.random.default_rng(0)
+    x = _blobs(rng, [np.zeros(16), np.full(16, 5.0)], 12, 0.3)
+    clusters = fit_success_clusters(x, "l2")
+    assert clusters.n_clusters == 2
+    found = sorted(clusters.centres[:, 0])
+    assert found[0] == pytest.approx(0, abs=0.3) and found[1] == pytest.approx(5, abs=0.3)
+    summary = clusters.summary()
+    assert sum(summary["cluster_sizes"]) + summary["n_noise"] == 24 and summary["eps"] > 0
+
+
+def test_eps_follows_the_data_scale():
+    """eps comes from the data: rescaling the latents rescales eps and keeps the clustering."""
+    rng = np.random.default_rng(1)
+    x = _blobs(rng, [np.zeros(8), np.full(8, 3.0)], 10, 0.2)
+    a, b = fit_success_clusters(x), fit_success_clusters(x * 1000.0)
+    assert b.eps == pytest.approx(a.eps * 1000.0)
+    np.testing.assert_array_equal(a.labels, b.labels)
+
+
+def test_one_success_ablations_and_bad_method():
+    one = fit_success_clusters(np.ones((1, 4)))
+    assert one.n_clusters == 1 and one.centres.shape == (1, 4)
+    x = np.random.default_rng(2).normal(size=(5, 4))
+    assert fit_success_clusters(x, cfg=ClusterConfig(method="nearest_success")).centres.shape == (
+        5,
+        4,
+    )
+    np.testing.assert_allclose(
+        fit_success_clusters(x, cfg=ClusterConfig(method="mean")).centres[0], x.mean(0)
+    )
+    with pytest.raises(ValueError, match="cluster method"):
+        fit_success_clusters(x, cfg=ClusterConfig(method="kmeans"))
+
+
+def test_temporal_metrics():
+    rising = np.linspace(0, 1, 10)
+    assert temporal_correlation([rising]) == pytest.approx(1.0)
+    assert monotonicity([rising]) == 1.0
+    assert monotonicity([np.ones(10)]) == 0.0
+    assert temporal_correlation([rising[::-1]]) == pytest.approx(-1.0)
+
+
+def test_separation_metrics():
+    same = np.linspace(0, 1, 50)
+    assert jensen_shannon(same, same) == pytest.approx(0.0)
+    assert jensen_shannon(np.full(10, 0.99), np.full(10, 0.01)) == pytest.approx(np.log(2))
+    assert rbf_mmd2(same, same) == pytest.approx(0.0, abs=1e-12)
+    assert rbf_mmd2(np.full(10, 1.0), np.linspace(0, 0.3, 10)) > 0.3
+    x, y = np.array([1.0, 2.0, 3.0]), np.array([0.0, 1.0])
+    pooled = np.sqrt((2 * 1.0 + 1 * 0.5) / 3)
+    assert standardised_mean_difference(x, y) == pytest.approx((2.0 - 0.5) / pooled)
+
+
+def test_task_metrics_and_average_skip_missing_values():
+    s = [np.linspace(0, 1, 8), np.linspace(0, 1, 6)]
+    f = [np.linspace(0, 0.3, 7)]
+    m = task_metrics(s, f, success_truths=s, failure_truths=[np.zeros(7)])
+    assert m["SC"] == pytest.approx(1) and m["Mono"] == 1 and m["SMD"] > 0
+    assert np.isnan(m["GT_spearman_failure"])  # flat truth: no ranking to compare with
+    avg = average_metrics({"a": {"SC": 1.0}, "b": {"SC": float("nan")}, "c": {"SC": 0.5}})
+    assert avg["SC"] == 0.75
