@@ -1,0 +1,107 @@
+"""Encoder registry, the embedded world model (fit, checkpoint, data fingerprint) and baselines."""
+
+import json
+import logging
+
+import numpy as np
+import pytest
+import torch
+from progress_synthetic import session_dataset
+
+from srpo_lerobot.encoders import ENCODERS, make_encoder
+from srpo_lerobot.encoders.pixel import PixelEncoderConfig
+from srpo_lerobot.encoders.random_cnn import RandomCNNConfig
+from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model, vicreg_terms
+from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
+
+
+@pytest.fixture(scope="module")
+def reader(tmp_path_factory):
+    return EpisodeReader(DatasetConfig(root=session_dataset(tmp_path_factory)))
+
+
+@pytest.fixture(scope="module")
+def frames(reader):
+    return reader.read(0).frames
+
+
+def test_registry_has_every_encoder_type():
+    assert {"world_model", "vjepa2", "pixel", "random_cnn"} <= set(ENCODERS)
+
+
+def test_pixel_baseline_keeps_each_frame(frames):
+    encoder = make_encoder(PixelEncoderConfig())
+    features = encoder.frame_features(frames)
+    assert features.shape == (len(frames), frames[0].size)
+    assert encoder.aggregation == "last" and encoder.metric == "l1"
+    np.testing.assert_allclose(
+        encoder.clip_embedding(frames), frames[-1].reshape(-1) / 255.0, rtol=1e-6
+    )
+
+
+def test_random_cnn_is_seeded(frames):
+    a = make_encoder(RandomCNNConfig(), seed=3).frame_features(frames)
+    b = make_encoder(RandomCNNConfig(), seed=3).frame_features(frames)
+    c = make_encoder(RandomCNNConfig(), seed=4).frame_features(frames)
+    assert a.shape == (len(frames), 64)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+
+
+def test_vicreg_terms_penalise_collapse():
+    collapsed = torch.zeros(32, 8)
+    spread = torch.randn(256, 8, generator=torch.Generator().manual_seed(0)) * 3
+    assert vicreg_terms(collapsed)[0] > 0.9
+    assert vicreg_terms(spread)[0] == pytest.approx(0.0, abs=1e-6)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(reader, tmp_path_factory):
+    cfg = WorldModelConfig(steps=40, batch_pairs=16, checkpoint_every=20)
+    return fit_world_model(cfg, reader, tmp_path_factory.mktemp("wm"), seed=0)
+
+
+def test_world_model_checkpoint_is_tied_to_its_data(checkpoint, reader, frames):
+    record = json.loads((checkpoint / "config.json").read_text())
+    assert (checkpoint / "model.safetensors").is_file()
+    assert not (checkpoint / "training_state.pt").exists()
+    assert record["episodes"] == len(reader.indices) and record["image_shape"] == [48, 48, 3]
+    encoder = make_encoder(WorldModelConfig(path=str(checkpoint)), reader=reader)
+    features = encoder.frame_features(frames)
+    assert features.shape == (len(frames), 64) and np.isfinite(features).all()
+    # the latents are not collapsed: frames of one episode stay distinguishable
+    assert features.std(axis=0).mean() > 1e-3
+
+
+def test_world_model_fit_is_reproducible_per_seed(checkpoint, reader, tmp_path):
+    again = fit_world_model(
+        WorldModelConfig(steps=40, batch_pairs=16, checkpoint_every=20), reader, tmp_path, seed=0
+    )
+    assert (again / "model.safetensors").read_bytes() == (
+        checkpoint / "model.safetensors"
+    ).read_bytes()
+
+
+def test_world_model_warns_on_other_data_and_refuses_other_image_size(
+    checkpoint, tmp_path_factory, caplog
+):
+    other = EpisodeReader(
+        DatasetConfig(root=session_dataset(tmp_path_factory, "blob_seed1", seed=1))
+    )
+    with caplog.at_level(logging.WARNING):
+        make_encoder(WorldModelConfig(path=str(checkpoint)), reader=other)
+    assert "fitted on other data" in caplog.text
+    small = EpisodeReader(
+        DatasetConfig(
+            root=session_dataset(
+                tmp_path_factory, "blob_32px", size=32, successes_per_task=2, failures_per_task=1
+            )
+        )
+    )
+    with pytest.raises(ValueError, match="fit a world model on this data"):
+        make_encoder(WorldModelConfig(path=str(checkpoint)), reader=small)
+
+
+def test_world_model_missing_checkpoint_says_how_to_fit(tmp_path):
+    with pytest.raises(FileNotFoundError, match="fit_encoder"):
+        make_encoder(WorldModelConfig(path=str(tmp_path)))
