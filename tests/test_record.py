@@ -1,0 +1,245 @@
+"""srpo-record: the dataset it writes, its labels, determinism, bad input and interruption."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from lerobot.datasets import LeRobotDataset
+
+from sim_xarm7.recording import plan_episode, resolve_tasks, validate_mix
+from sim_xarm7.tasks import TASKS
+from srpo_lerobot.checkpointed_dataset import STATE_PATH
+from srpo_lerobot.record import RecordConfig, RecordDatasetConfig, main, record
+
+# Small images keep rendering cheap; failure modes run to the time limit, so tests mostly use clean.
+IMAGE_SIZE = 32
+FPS = 10
+SEED = 7
+
+
+def config(root: Path, **overrides) -> RecordConfig:
+    fields = {
+        "task": "put_apple",
+        "num_episodes": 3,
+        "image_size": IMAGE_SIZE,
+        "fps": FPS,
+        "seed": SEED,
+    }
+    fields |= {"mix": {"clean": 0.6, "grasp_miss": 0.4}, "num_workers": 0}
+    dataset = RecordDatasetConfig(root=root, commit_every=overrides.pop("commit_every", 10))
+    return RecordConfig(**(fields | overrides), dataset=dataset)
+
+
+def frame_table(root: Path) -> pd.DataFrame:
+    return pd.read_parquet(root / "data").sort_values("index").reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> tuple[RecordConfig, dict]:
+    cfg = config(tmp_path_factory.mktemp("record") / "dataset")
+    return cfg, record(cfg)
+
+
+def test_dataset_loads_and_yields_action_chunks(recorded):
+    cfg, summary = recorded
+    chunk = 4
+    dataset = LeRobotDataset(
+        "local/sim_xarm7",
+        root=cfg.dataset.root,
+        delta_timestamps={"action": [i / FPS for i in range(chunk)]},
+        video_backend="pyav",
+    )
+    assert dataset.num_episodes == 3 and len(dataset) == summary["frames_recorded"]
+    first = dataset[0]
+    assert first["action"].shape == (chunk, 8)
+    assert not first["action_is_pad"].any()
+    assert first["observation.images.front"].shape == (3, IMAGE_SIZE, IMAGE_SIZE)
+    assert first["observation.images.wrist"].shape == (3, IMAGE_SIZE, IMAGE_SIZE)
+    assert first["observation.state"].shape == (8,)
+    assert "apple" in first["task"]  # the language instruction of the episode
+    # The chunk from an episode's last frame is padded, never borrowed from the next episode.
+    end = dataset.meta.episodes["dataset_to_index"][0] - 1
+    last = dataset[end]
+    assert last["episode_index"] == 0
+    assert last["action_is_pad"].tolist() == [False] + [True] * (chunk - 1)
+    frames = frame_table(cfg.dataset.root)
+    assert np.allclose(last["action"][0].numpy(), frames.loc[end, "action"])
+    progress = frames["sim.progress"].to_numpy()
+    assert ((progress >= 0) & (progress <= 1)).all()
+
+
+def test_episode_labels_are_the_detector_outcome_and_the_planned_mode(recorded):
+    cfg, _ = recorded
+    episodes = pd.read_parquet(cfg.dataset.root / "meta/episodes").sort_values("episode_index")
+    frames = frame_table(cfg.dataset.root)
+    tasks = resolve_tasks(cfg.task)
+    mix = validate_mix(cfg.mix)
+    for row in episodes.itertuples():
+        steps = frames[frames["episode_index"] == row.episode_index]
+        assert row.success == bool(steps["next.success"].iloc[-1])
+        assert row.expert_mode == plan_episode(row.episode_index, tasks, mix, cfg.seed).mode
+        assert row.task_name == "put_apple"
+        # Successful episodes end at the first success; failures never reach it.
+        assert steps["next.success"].iloc[:-1].sum() == 0
+
+
+def test_worker_count_does_not_change_the_dataset(recorded, tmp_path):
+    cfg, _ = recorded
+    parallel = config(tmp_path / "parallel", num_episodes=2, num_workers=2)
+    record(parallel)
+    serial_frames = frame_table(cfg.dataset.root)
+    serial_frames = serial_frames[serial_frames["episode_index"] < 2]
+    columns = [
+        "observation.state",
+        "observation.environment_state",
+        "action",
+        "next.success",
+        "sim.progress",
+    ]
+    parallel_frames = frame_table(parallel.dataset.root)
+    for column in columns:
+        assert np.array_equal(np.stack(serial_frames[column]), np.stack(parallel_frames[column])), (
+            column
+        )
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"task": "put_banana"}, "valid tasks: " + ", ".join(sorted(TASKS))),
+        ({"mix": {"clean": 0.7, "fly_away": 0.3}}, "unknown expert mode"),
+        ({"mix": {"clean": 0.7, "drop": 0.6}}, "sum to 1"),
+        ({"mix": {"clean": 1.2, "drop": -0.2}}, ">= 0"),
+        ({"mix": {}}, "empty"),
+    ],
+)
+def test_bad_input_is_rejected_with_the_reason(tmp_path, overrides, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(")):
+        record(config(tmp_path / "never", **overrides))
+    assert not (tmp_path / "never").exists()
+
+
+def test_cli_error_names_the_valid_tasks(tmp_path, monkeypatch):
+    monkeypatch.setattr(
+        sys, "argv", ["srpo-record", "--task=nope", f"--dataset.root={tmp_path / 'x'}"]
+    )
+    with pytest.raises(SystemExit) as error:
+        main()
+    assert "unknown task 'nope'" in str(error.value) and "put_apple" in str(error.value)
+
+
+def test_existing_root_is_never_overwritten(tmp_path):
+    root = tmp_path / "mine"
+    root.mkdir()
+    (root / "notes.txt").write_text("keep me")
+    with pytest.raises(FileExistsError, match="--resume"):
+        record(config(root))
+    with pytest.raises(FileNotFoundError, match="not written by srpo-record"):
+        record(config(root, resume=True))
+    assert [p.name for p in root.iterdir()] == ["notes.txt"]
+
+
+def test_resume_with_a_different_recipe_is_refused(recorded):
+    cfg, _ = recorded
+    before = (cfg.dataset.root / STATE_PATH).read_text()
+    with pytest.raises(ValueError, match="seed: stored 7, asked 8"):
+        record(config(cfg.dataset.root, seed=8, num_episodes=5, resume=True))
+    assert (cfg.dataset.root / STATE_PATH).read_text() == before
+
+
+def _start_cli(root: Path, *args: str) -> subprocess.Popen:
+    command = [
+        sys.executable,
+        "-m",
+        "srpo_lerobot.record",
+        f"--dataset.root={root}",
+        "--task=put_apple",
+    ]
+    command += [
+        f"--image_size={IMAGE_SIZE}",
+        f"--seed={SEED}",
+        "--mix={clean: 1.0}",
+        "--num_workers=0",
+    ]
+    return subprocess.Popen(
+        [*command, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
+
+
+def _wait_for(condition, process: subprocess.Popen, timeout: float = 120) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert process.poll() is None, process.stderr.read()
+        assert time.monotonic() < deadline, "recording made no progress"
+        time.sleep(0.2)
+
+
+def _read_count(path: Path, key: str) -> int:
+    """A count from a JSON file another process is writing (0 while missing or half-written)."""
+    try:
+        return json.loads(path.read_text())[key]
+    except (FileNotFoundError, json.JSONDecodeError):
+        return 0
+
+
+def _interrupt_after_first_commit(root: Path, committed: threading.Event) -> None:
+    """Ctrl-C this process once the recording under `root` has committed an episode."""
+    deadline = time.monotonic() + 120
+    while _read_count(root / STATE_PATH, "episodes") < 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    committed.set()
+    os.kill(os.getpid(), signal.SIGINT)
+
+
+def test_interrupted_recording_keeps_saved_episodes_and_resume_completes(tmp_path):
+    root = tmp_path / "dataset"
+    target = 4
+    clean = {"clean": 1.0}
+    # Ctrl-C after the first commit: the run saves what it has and the dataset loads as is.
+    committed = threading.Event()
+    watcher = threading.Thread(
+        target=_interrupt_after_first_commit, args=(root, committed), daemon=True
+    )
+    watcher.start()
+    with pytest.raises(KeyboardInterrupt):
+        record(config(root, num_episodes=target, mix=clean, commit_every=1))
+    assert committed.is_set()
+    saved = LeRobotDataset("local/sim_xarm7", root=root, video_backend="pyav").num_episodes
+    assert 1 <= saved < target
+    first_episode = frame_table(root).query("episode_index == 0")
+
+    # A hard kill in the middle of an uncommitted batch of episodes: resume rolls it back, goes on.
+    process = _start_cli(root, f"--num_episodes={target}", "--dataset.commit_every=100", "--resume")
+    _wait_for(lambda: _read_count(root / "meta/info.json", "total_episodes") > saved, process)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait(timeout=60)
+
+    record(config(root, num_episodes=target, mix=clean, resume=True))
+    dataset = LeRobotDataset("local/sim_xarm7", root=root, video_backend="pyav")
+    assert dataset.num_episodes == target
+    frames = frame_table(root)
+    assert frames["index"].tolist() == list(range(len(frames)))
+    assert frames.query("episode_index == 0").equals(first_episode)
+    state = json.loads((root / STATE_PATH).read_text())
+    on_disk = sorted(
+        path.relative_to(root).as_posix()
+        for directory in ("data", "videos", "meta/episodes")
+        for path in (root / directory).rglob("*")
+        if path.is_file()
+    )
+    assert state["files"] == on_disk
+    assert dataset[len(dataset) - 1]["observation.images.front"].shape == (
+        3,
+        IMAGE_SIZE,
+        IMAGE_SIZE,
+    )
