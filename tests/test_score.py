@@ -1,0 +1,201 @@
+"""srpo-score end to end on a synthetic LeRobot v3 dataset: outputs, RA-BC compatibility, errors."""
+
+import hashlib
+import json
+import logging
+import shutil
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+from progress_synthetic import session_dataset
+
+from srpo_lerobot import score
+from srpo_lerobot.encoders.pixel import PixelEncoderConfig
+from srpo_lerobot.encoders.random_cnn import RandomCNNConfig
+from srpo_lerobot.encoders.world_model import WorldModelConfig
+from srpo_lerobot.episodes import DatasetConfig, DatasetError
+from srpo_lerobot.score import ProgressConfig, ScoreConfig, score_dataset, write_outputs
+
+COLUMNS = [
+    "index",
+    "episode_index",
+    "frame_index",
+    "progress",
+    "delta",
+    "advantage",
+    "progress_sparse",
+    "progress_dense",
+]
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return session_dataset(tmp_path_factory)
+
+
+def _tree_digest(folder):
+    digest = hashlib.sha256()
+    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+        digest.update(str(path.relative_to(folder)).encode() + path.read_bytes())
+    return digest.hexdigest()
+
+
+def _config(root, tmp_path, encoder=None, **progress):
+    return ScoreConfig(
+        dataset=DatasetConfig(root=root),
+        encoder=encoder or PixelEncoderConfig(),
+        progress=ProgressConfig(**progress),
+        output_dir=tmp_path,
+    )
+
+
+def test_cli_writes_progress_files_without_touching_the_dataset(root, tmp_path, monkeypatch):
+    before = _tree_digest(root)
+    monkeypatch.setattr(sys, "argv", ["srpo-score", f"--dataset.root={root}", "--encoder.type=world_model",
+                                      "--encoder.steps=30", "--encoder.batch_pairs=16", f"--encoder.save_to={tmp_path / 'wm'}",
+                                      f"--output_dir={tmp_path}", "--seed=0"])  # fmt: skip
+    score.main()
+    assert _tree_digest(root) == before
+    df = pd.read_parquet(tmp_path / "srpo_progress.parquet")
+    summary = json.loads((tmp_path / "srpo_progress.json").read_text())
+    assert list(df.columns) == COLUMNS
+    data = pd.read_parquet(root / "data")
+    assert sorted(df["index"]) == sorted(data["index"])  # every frame scored once
+    assert summary["encoder"]["type"] == "world_model" and summary["counts"]["frames"] == len(df)
+    for task in summary["tasks"].values():
+        refs = task["references"]
+        assert refs["n_clusters"] >= 1 and refs["eps"] > 0 and "n_noise" in refs
+    assert not (tmp_path / ".srpo_cache").exists()
+
+
+def test_progress_follows_srpo_rules(root, tmp_path):
+    result = score_dataset(_config(root, tmp_path, RandomCNNConfig(), alpha=0.8))
+    table = result.table
+    for ep in result.episodes:
+        p = table["progress"][slice(*ep["rows"])]
+        if ep["success"]:
+            assert p[-1] == pytest.approx(1.0) and p.min() >= 0
+        else:
+            assert 0 <= p.min() and p.max() < 0.8
+    np.testing.assert_array_equal(table["progress_sparse"], table["progress"])
+    np.testing.assert_array_equal(table["progress_dense"], table["progress"])
+    a = table["advantage"].astype(np.float64)
+    assert a.mean() == pytest.approx(0, abs=1e-5) and a.std() == pytest.approx(1, abs=1e-4)
+    # increments of each episode add up to its change in progress
+    for ep in result.episodes:
+        rows = slice(*ep["rows"])
+        assert table["delta"][rows].sum() == pytest.approx(
+            table["progress"][rows][-1] - table["progress"][rows][0], abs=1e-5
+        )
+
+
+def test_lerobot_rabc_reads_the_parquet(root, tmp_path):
+    from lerobot.rewards.sarm.rabc import RABCWeights
+
+    write_outputs(score_dataset(_config(root, tmp_path)), tmp_path)
+    for head in ("sparse", "dense"):
+        weighter = RABCWeights(
+            tmp_path / "srpo_progress.parquet", chunk_size=4, head_mode=head, device="cpu"
+        )
+        weights, _stats = weighter.compute_batch_weights({"index": np.arange(0, 40)})
+        assert weights.shape == (40,) and weights.sum().item() == pytest.approx(40, rel=1e-4)
+        assert weighter.get_stats()["num_frames"] == len(
+            pd.read_parquet(tmp_path / "srpo_progress.parquet")
+        )
+
+
+def test_causal_mode_matches_prefix_re_encoding_for_frame_encoders(root, tmp_path):
+    causal = score_dataset(_config(root, tmp_path, RandomCNNConfig(), mode="causal"))
+    exact = score_dataset(_config(root, tmp_path, RandomCNNConfig(), mode="prefix", min_context=1))
+    np.testing.assert_allclose(causal.table["progress"], exact.table["progress"], atol=1e-5)
+
+
+def test_same_seed_same_result(root, tmp_path):
+    runs = [
+        score_dataset(
+            _config(
+                root,
+                tmp_path / str(i),
+                WorldModelConfig(steps=20, batch_pairs=8, save_to=str(tmp_path / f"wm{i}")),
+            )
+        )
+        for i in range(2)
+    ]
+    np.testing.assert_array_equal(runs[0].table["progress"], runs[1].table["progress"])
+
+
+def test_success_label_from_frames_or_episode_metadata_agree(root, tmp_path):
+    a = score_dataset(_config(root, tmp_path))
+    cfg = _config(root, tmp_path)
+    cfg.dataset.success_key = "next.success"
+    b = score_dataset(cfg)
+    assert [e["success"] for e in a.episodes] == [e["success"] for e in b.episodes]
+
+
+def test_missing_success_label_names_the_key_and_the_option(tmp_path_factory, tmp_path):
+    unlabelled = session_dataset(
+        tmp_path_factory,
+        "unlabelled",
+        with_labels=False,
+        success_in_episode_meta=False,
+        successes_per_task=1,
+        failures_per_task=1,
+    )
+    with pytest.raises(DatasetError, match=r"'success'.*--dataset.success_key"):
+        score_dataset(_config(unlabelled, tmp_path))
+
+
+def test_missing_video_names_the_episode(root, tmp_path):
+    broken = tmp_path / "broken"
+    shutil.copytree(root, broken)
+    for video in (broken / "videos").rglob("*.mp4"):
+        video.unlink()
+    with pytest.raises(DatasetError, match="Episode 0"):
+        score_dataset(_config(broken, tmp_path / "out"))
+
+
+def test_nan_episodes_are_reported_not_scored(root, tmp_path, monkeypatch):
+    original = score.prefix_embeddings
+
+    def nan_for_episode_two(encoder, frames, cfg):
+        out = original(encoder, frames, cfg)
+        return out * np.nan if len(frames) == len_two else out
+
+    len_two = len(pd.read_parquet(root / "data").query("episode_index == 2"))
+    monkeypatch.setattr(score, "prefix_embeddings", nan_for_episode_two)
+    result = score_dataset(_config(root, tmp_path))
+    skipped = {s["episode_index"] for s in result.summary["skipped_episodes"]}
+    assert 2 in skipped and "non-finite" in result.summary["skipped_episodes"][0]["problem"]
+    assert 2 not in {e["episode_index"] for e in result.episodes}
+    assert np.isfinite(result.table["progress"]).all()
+
+
+def test_task_without_success_leaves_failures_unshaped(root, tmp_path, caplog):
+    cfg = _config(root, tmp_path)
+    data = pd.read_parquet(root / "meta" / "episodes")
+    red_failures = [6, 7, 8]  # the red task's failures, without its successes
+    cfg.dataset.episodes = red_failures + list(range(9, 18))
+    assert not data.loc[data.episode_index.isin(red_failures), "success"].any()
+    with caplog.at_level(logging.WARNING):
+        result = score_dataset(cfg)
+    assert "left unshaped" in caplog.text and len(result.summary["unshaped_tasks"]) == 1
+    for ep in result.episodes:
+        if ep["episode_index"] in red_failures:
+            assert not result.table["progress"][slice(*ep["rows"])].any()
+
+
+def test_external_references_ablation(root, tmp_path_factory, tmp_path):
+    other = session_dataset(tmp_path_factory, "blob_seed1", seed=1)
+    self_ref = score_dataset(_config(root, tmp_path))
+    external = score_dataset(_config(root, tmp_path, reference_root=other))
+    assert external.summary["progress"]["reference_root"] == str(other)
+    success_rows = np.concatenate(
+        [np.arange(*e["rows"]) for e in self_ref.episodes if e["success"]]
+    )
+    # successes still refer to themselves; failures are measured against the other data's successes
+    np.testing.assert_array_equal(
+        self_ref.table["progress"][success_rows], external.table["progress"][success_rows]
+    )
+    assert not np.allclose(self_ref.table["progress"], external.table["progress"])
