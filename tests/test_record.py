@@ -11,15 +11,23 @@ import threading
 import time
 from pathlib import Path
 
+import draccus
 import numpy as np
 import pandas as pd
 import pytest
 from lerobot.datasets import LeRobotDataset
 
-from sim_xarm7.recording import plan_episode, resolve_tasks, validate_mix
+from sim_xarm7.experts import FAILURE_MODES, SUCCESS_MODES
+from sim_xarm7.recording import (
+    PAPER_FAILURE_MIX,
+    plan_episode,
+    resolve_tasks,
+    task_mode_weights,
+    validate_mix,
+)
 from sim_xarm7.tasks import TASKS
 from srpo_lerobot.checkpointed_dataset import STATE_PATH
-from srpo_lerobot.record import RecordConfig, RecordDatasetConfig, main, record
+from srpo_lerobot.record import RecordConfig, RecordDatasetConfig, main, record, validate
 
 # Small images keep rendering cheap; failure modes run to the time limit, so tests mostly use clean.
 IMAGE_SIZE = 32
@@ -242,4 +250,27 @@ def test_interrupted_recording_keeps_saved_episodes_and_resume_completes(tmp_pat
         3,
         IMAGE_SIZE,
         IMAGE_SIZE,
+    )
+
+
+@pytest.mark.parametrize(
+    "recipe", sorted((Path(__file__).parents[1] / "datasets").glob("*.yaml")), ids=lambda p: p.name
+)
+def test_dataset_recipes_are_valid(recipe, tmp_path):
+    cfg = draccus.parse(
+        RecordConfig, config_path=recipe, args=[f"--dataset.root={tmp_path / 'new'}"]
+    )
+    tasks, mix = validate(cfg)
+    success_share = sum(w for mode, w in mix.items() if mode in SUCCESS_MODES)
+    assert 0 < success_share < 1, "a recipe for SRPO needs both successes and failures"
+    for task in tasks:
+        task_mode_weights(task, mix)
+
+
+def test_default_mix_is_the_paper_ratio():
+    assert sum(
+        w for mode, w in PAPER_FAILURE_MIX.items() if mode in SUCCESS_MODES
+    ) == pytest.approx(0.7)
+    assert {mode for mode, w in PAPER_FAILURE_MIX.items() if w > 0} == set(
+        SUCCESS_MODES + FAILURE_MODES
     )
