@@ -1,0 +1,63 @@
+"""Trajectory-level rewards for online SRPO: one embedding per rollout, one reward per rollout.
+
+Successes score 1.0. Failures score alpha * sigmoid(z), z = (mu_f - d) / sigma_f, from the
+distance d of their video embedding to the nearest success-cluster centre of the same batch
+(mu_f, sigma_f over those failures). The clustering, distances and the alpha * sigmoid(z) map are
+the progress model's own (`clusters`, `progress`), so online and offline SRPO score alike.
+`binary` is plain GRPO's 0/1 reward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from srpo_lerobot.clusters import ClusterConfig, fit_success_clusters
+from srpo_lerobot.progress import FailureScale, distances, failure_progress
+
+REWARDS = ("srpo", "binary")
+
+
+@dataclass
+class TrajectoryRewards:
+    """Rewards (N,) for one task's rollouts and what the clustering found."""
+
+    rewards: np.ndarray
+    n_clusters: int
+    # Why the rewards are binary although SRPO was asked for (e.g. no success to refer to).
+    note: str = ""
+    cluster_summary: dict | None = None
+
+
+def trajectory_rewards(
+    embeddings: np.ndarray,
+    success: np.ndarray,
+    reward: str = "srpo",
+    alpha: float = 0.8,
+    metric: str = "l2",
+    clusters: ClusterConfig | None = None,
+) -> TrajectoryRewards:
+    """Rewards of one task's rollouts from their video embeddings (N, D) and success flags (N,).
+
+    With no success in the batch nothing can be referred to: the rewards stay binary (noted).
+    """
+    if reward not in REWARDS:
+        raise ValueError(f"Unknown reward {reward!r}; choose one of {REWARDS}.")
+    success = np.asarray(success, dtype=bool)
+    embeddings = np.asarray(embeddings, dtype=np.float64)
+    if embeddings.ndim != 2 or len(embeddings) != len(success):
+        raise ValueError(
+            f"need one embedding per rollout: embeddings {embeddings.shape}, {len(success)} flags"
+        )
+    rewards = success.astype(np.float64)
+    if reward == "binary":
+        return TrajectoryRewards(rewards, n_clusters=0)
+    if not success.any():
+        return TrajectoryRewards(rewards, 0, note="no success in the batch: rewards stay binary")
+    found = fit_success_clusters(embeddings[success], metric, clusters)
+    if success.all():
+        return TrajectoryRewards(rewards, found.n_clusters, cluster_summary=found.summary())
+    to_success = distances(embeddings[~success], found.centres, metric)
+    rewards[~success] = failure_progress(to_success, FailureScale.fit(to_success), alpha)
+    return TrajectoryRewards(rewards, found.n_clusters, cluster_summary=found.summary())

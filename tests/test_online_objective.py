@@ -1,0 +1,111 @@
+"""Online SRPO math: trajectory rewards from the shared clustering, group advantages, group
+filter, asymmetric clipped surrogate and exact KL."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from srpo_lerobot.clusters import ClusterConfig, fit_success_clusters
+from srpo_lerobot.grpo import (
+    categorical_kl,
+    clipped_surrogate,
+    group_advantages,
+    groups_in_success_band,
+)
+from srpo_lerobot.progress import FailureScale, distances, failure_progress
+from srpo_lerobot.trajectory_rewards import trajectory_rewards
+
+
+def one_group(seed: int = 0):
+    """Two success strategies, a near-miss failure and a far-off failure, in 4-D."""
+    rng = np.random.default_rng(seed)
+    successes = np.concatenate([rng.normal(0, 0.05, (3, 4)), rng.normal(5, 0.05, (3, 4))])
+    near, far = np.full((1, 4), 0.5), np.full((1, 4), 20.0)
+    embeddings = np.concatenate([successes, near, far])
+    success = np.array([True] * 6 + [False, False])
+    return embeddings, success
+
+
+def test_two_different_failures_in_one_group_get_different_rewards():
+    embeddings, success = one_group()
+    result = trajectory_rewards(embeddings, success, "srpo", alpha=0.8)
+    r = result.rewards
+    assert np.all(r[success] == 1.0)
+    assert r[6] > r[7] and 0 < r[7] < r[6] < 0.8
+    assert result.n_clusters == 2 and result.note == ""
+
+
+def test_srpo_rewards_are_the_progress_models_alpha_sigmoid():
+    embeddings, success = one_group(1)
+    r = trajectory_rewards(embeddings, success, "srpo", alpha=0.5).rewards
+    centres = fit_success_clusters(embeddings[success], "l2", ClusterConfig()).centres
+    d = distances(embeddings[~success], centres, "l2")
+    np.testing.assert_allclose(r[~success], failure_progress(d, FailureScale.fit(d), 0.5))
+
+
+def test_binary_reward_and_no_success_stay_zero_one():
+    embeddings, success = one_group()
+    np.testing.assert_array_equal(
+        trajectory_rewards(embeddings, success, "binary").rewards, success.astype(float)
+    )
+    none = trajectory_rewards(embeddings, np.zeros(8, bool), "srpo")
+    np.testing.assert_array_equal(none.rewards, np.zeros(8))
+    assert "no success" in none.note
+    with pytest.raises(ValueError, match="one embedding per rollout"):
+        trajectory_rewards(embeddings[:3], success, "srpo")
+    with pytest.raises(ValueError, match="Unknown reward"):
+        trajectory_rewards(embeddings, success, "dense")
+
+
+def test_group_advantages_are_standardised_within_each_group():
+    rewards = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.4, 0.2, 1.0])
+    groups = np.array([0, 0, 0, 0, 1, 1, 1, 1])
+    adv = group_advantages(rewards, groups)
+    for g in (0, 1):
+        a = adv[groups == g]
+        assert abs(a.mean()) < 1e-9 and abs(a.std(ddof=1) - 1) < 1e-4
+    # shaping changes the advantage of failures only through their reward order
+    assert adv[5] > adv[6]
+    assert np.all(group_advantages(np.ones(4), np.zeros(4)) == 0)
+
+
+def test_group_filter_keeps_groups_inside_the_success_band():
+    success = np.array([1, 1, 1, 1, 0, 0, 0, 0, 1, 0, 0, 0, 1, 1, 1, 0], dtype=bool)
+    groups = np.repeat([0, 1, 2, 3], 4)
+    keep = groups_in_success_band(success, groups, 0.1, 0.9)
+    np.testing.assert_array_equal(keep, np.repeat([False, False, True, True], 4))
+    assert groups_in_success_band(success, groups, 0.0, 1.0).all()
+    with pytest.raises(ValueError, match="success band"):
+        groups_in_success_band(success, groups, 0.9, 0.1)
+
+
+def test_clipped_surrogate_clips_asymmetrically():
+    old = torch.zeros(4)
+    # ratios 0.5, 0.9, 1.2, 1.5; positive advantage: only ratios above 1.28 are clipped
+    new = torch.log(torch.tensor([0.5, 0.9, 1.2, 1.5]))
+    mask = torch.ones(4, dtype=torch.bool)
+    loss, clip_fraction = clipped_surrogate(new, old, torch.ones(4), mask, 0.2, 0.28)
+    expected = -torch.tensor([0.5, 0.9, 1.2, 1.28]).mean()
+    torch.testing.assert_close(loss, expected)
+    assert clip_fraction.item() == pytest.approx(0.25)
+    # negative advantage: ratios below 0.8 are clipped
+    loss, clip_fraction = clipped_surrogate(new, old, -torch.ones(4), mask, 0.2, 0.28)
+    torch.testing.assert_close(loss, torch.tensor([0.8, 0.9, 1.2, 1.5]).mean())
+    assert clip_fraction.item() == pytest.approx(0.25)
+    # masked tokens do not count; gradient flows only through unclipped tokens
+    new = new.clone().requires_grad_(True)
+    loss, _ = clipped_surrogate(new, old, torch.ones(4), torch.tensor([1, 1, 1, 0]).bool())
+    loss.backward()
+    assert new.grad[3] == 0 and new.grad[0] != 0
+
+
+def test_categorical_kl_is_exact_and_zero_for_identical_policies():
+    p = torch.log_softmax(torch.tensor([[2.0, 0.0, -1.0]]), -1)
+    q = torch.log_softmax(torch.tensor([[0.0, 0.0, 0.0]]), -1)
+    mask = torch.ones(1, dtype=torch.bool)
+    expected = (p.exp() * (p - q)).sum()
+    torch.testing.assert_close(categorical_kl(p, q, mask), expected)
+    assert categorical_kl(p, p, mask).item() == 0.0
+    assert categorical_kl(p, q, mask).item() > 0
