@@ -134,14 +134,15 @@ class XArm7Env(gym.Env):
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             return None
-        return self._render_camera("front")
+        return self.render_camera("front")
 
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
 
-    def _render_camera(self, camera: str) -> np.ndarray:
+    def render_camera(self, camera: str) -> np.ndarray:
+        """RGB image (image_size^2) from camera `camera` ("front" or "wrist") of the current state."""
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
             flags = self._renderer.scene.flags
@@ -167,12 +168,9 @@ class XArm7Env(gym.Env):
             "environment_state": environment_state,
         }
         if self.render_mode is not None:
-            obs["pixels"] = {cam: self._render_camera(cam) for cam in CAMERAS}
+            obs["pixels"] = {cam: self.render_camera(cam) for cam in CAMERAS}
         return obs
 
     def _info(self) -> dict[str, Any]:
-        return {
-            "is_success": self.task.is_success(),
-            "progress": self.task.progress(),
-            "stage": self.task.stage_name(),
-        }
+        is_success, progress, stage = self.task.evaluate()
+        return {"is_success": is_success, "progress": progress, "stage": stage}

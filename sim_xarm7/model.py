@@ -64,12 +64,16 @@ def dh_forward_kinematics(q: np.ndarray) -> np.ndarray:
 
 
 def _merge_fragment(scene: ET.Element, fragment: ET.Element) -> None:
-    """Append each top-level section of `fragment` into the scene's section of the same tag."""
+    """Merge each top-level section of `fragment` into the scene's section of the same tag.
+
+    Children are appended; attributes override (so a task may set e.g. `<option timestep=...>`).
+    """
     for section in fragment:
         target = scene.find(section.tag)
-        if target is None or section.tag in ("include",):
+        if target is None or section.tag == "include":
             scene.append(section)
         else:
+            target.attrib.update(section.attrib)
             target.extend(list(section))
 
 

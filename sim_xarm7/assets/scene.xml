@@ -37,7 +37,7 @@
       <geom name="table_top" type="box" size="0.5 0.6 0.02" pos="0.35 0 -0.02"
         material="table_top"/>
     </body>
-    <camera name="front" pos="1.15 0 0.65" xyaxes="0 1 0 -0.5 0 0.866" fovy="50"/>
+    <camera name="front" pos="1.0 0 0.75" xyaxes="0 1 0 -0.735 0 0.678" fovy="50"/>
   </worldbody>
 
   <keyframe>

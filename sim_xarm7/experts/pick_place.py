@@ -32,7 +32,8 @@ class PickPlaceConfig:
     slow_speed: float = 0.08  # descents and the last approach
     close_steps: int = 5
     open_steps: int = 4
-    miss_offset: float = 0.06  # grasp_miss / regrasp lateral error, along the fingers' long side
+    miss_offset: float = 0.06  # grasp_miss lateral error, along the fingers' long side
+    regrasp_lift: float = 0.04  # regrasp: how far the first grasp lifts before setting down
     drop_fraction: float = 0.3  # where along the carry the object is let go (drop mode)
     pause_steps: tuple[int, int] = (8, 16)  # a pause lasts this many control steps (inclusive)
     timeout_slowdown: float = 0.25  # speed factor in timeout mode
@@ -120,18 +121,25 @@ class PickPlaceExpert:
             return self._stall_plan(target)
         speed = cfg.timeout_slowdown if mode == "timeout" else 1.0
         plan: list[Segment] = []
-        if mode in ("regrasp", "grasp_miss"):
-            offset = self._miss_offset(target)
-            plan += self._grasp(target, offset)
-            if mode == "regrasp":
-                retry = shifted(target.grasp, 0.05, offset)
-                plan += [
-                    Segment(retry, 1.0, speed=cfg.slow_speed, name="lift"),
-                    Segment(retry, 0.0, min_steps=1, hold_steps=cfg.open_steps, name="open"),
-                    *self._grasp(target),
-                ]
+        if mode == "grasp_miss":
+            plan += self._grasp(target, self._miss_offset(target))
         else:
             plan += self._grasp(target, speed=speed)
+        if mode == "regrasp":
+            # Unhappy with the grasp: lift a little, set it back down, let go, back off, grasp again.
+            up, down = shifted(target.grasp, cfg.regrasp_lift), shifted(target.grasp)
+            plan += [
+                Segment(up, 1.0, speed=cfg.slow_speed, name="lift"),
+                Segment(down, 1.0, speed=cfg.slow_speed, name="set_down"),
+                Segment(down, 0.0, min_steps=1, hold_steps=cfg.open_steps, name="open"),
+                Segment(
+                    shifted(target.grasp, cfg.regrasp_lift + 0.02),
+                    0.0,
+                    speed=cfg.slow_speed,
+                    name="back_off",
+                ),
+                *self._grasp(target)[1:],
+            ]
         if mode == "pause":
             plan.insert(1, self._pause(0.0))
         carried = shifted(target.grasp, height=None, z=cfg.carry_height)

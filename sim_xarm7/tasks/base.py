@@ -37,8 +37,8 @@ class Task(abc.ABC):
 
     Lifecycle: the env builds the scene from `scene_xml()`, calls `bind(model, data)` once, then per
     episode resets the arm to the `home` keyframe and calls `reset(rng)`; every control step it
-    calls `before_step(step)` then physics, then reads `stage()`, `stage_fraction()`,
-    `is_success()` and `object_state()`.
+    calls `before_step(step)` then physics, then reads `evaluate()` (from `stage()` and
+    `stage_fraction()`) and `object_state()`.
     """
 
     name: ClassVar[str]  # registry key, snake_case, e.g. "put_apple"
@@ -92,16 +92,20 @@ class Task(abc.ABC):
     def is_success(self) -> bool:
         return self.stage() == len(self.stages)
 
-    def progress(self) -> float:
-        """Ground-truth progress in [0, 1]: (stage + fraction toward the next) / number of stages."""
+    def evaluate(self) -> tuple[bool, float, str]:
+        """(is_success, progress, stage name) for the current sim state, from one stage() call.
+
+        progress = (stage + fraction toward the next) / number of stages, in [0, 1].
+        """
         stage = self.stage()
         if stage >= len(self.stages):
-            return 1.0
-        return (stage + float(np.clip(self.stage_fraction(), 0.0, 1.0))) / len(self.stages)
-
-    def stage_name(self) -> str:
-        stage = self.stage()
-        return "start" if stage == 0 else self.stages[stage - 1]
+            return True, 1.0, self.stages[-1]
+        fraction = float(np.clip(self.stage_fraction(), 0.0, 1.0))
+        return (
+            False,
+            (stage + fraction) / len(self.stages),
+            "start" if stage == 0 else self.stages[stage - 1],
+        )
 
     @abc.abstractmethod
     def object_state(self) -> np.ndarray:
@@ -118,19 +122,16 @@ class Task(abc.ABC):
 
     def touching_pads(self, body_id: int) -> tuple[bool, bool]:
         """Whether the left / right finger pad is in contact with any geom of body `body_id`."""
-        touching = [False, False]
-        for contact in self.data.contact[: self.data.ncon]:
-            for side, pad in enumerate(self._pad_geoms):
-                other = (
-                    contact.geom2
-                    if contact.geom1 == pad
-                    else contact.geom1
-                    if contact.geom2 == pad
-                    else -1
-                )
-                if other >= 0 and self.model.geom_bodyid[other] == body_id:
-                    touching[side] = True
-        return touching[0], touching[1]
+        geoms = self.data.contact.geom[: self.data.ncon]
+        on_body = self.model.geom_bodyid[geoms] == body_id
+
+        def touches(pad: int) -> bool:
+            return bool(
+                np.any((geoms[:, 0] == pad) & on_body[:, 1] | (geoms[:, 1] == pad) & on_body[:, 0])
+            )
+
+        left, right = self._pad_geoms
+        return touches(left), touches(right)
 
     def is_grasped(self, body_id: int) -> bool:
         """Both pads touch the body: a parallel-gripper grasp."""

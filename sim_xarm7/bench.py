@@ -1,0 +1,109 @@
+"""Sim speed: physics steps/s, render fps per camera and control steps/s with both cameras.
+
+`measure_speed` is what bench scripts call (one process, one core); the CLI prints the same
+JSON: `python -m sim_xarm7.bench --task put_apple --image_size 96 --steps 100 --seed 0`.
+"""
+
+import json
+import os
+import platform
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import draccus
+import mujoco
+import numpy as np
+
+from sim_xarm7.env import XArm7Env
+from sim_xarm7.experts import make_expert
+from sim_xarm7.model import CAMERAS
+
+
+@dataclass
+class SimBenchConfig:
+    task: str = "put_apple"
+    image_size: int = 96
+    fps: int = 10
+    steps: int = 100  # control steps timed (the clean expert drives the arm; resets when done)
+    seed: int = 0
+    output: Path | None = None  # also write the JSON here (atomically)
+
+
+def measure_speed(
+    task: str = "put_apple", image_size: int = 96, fps: int = 10, steps: int = 100, seed: int = 0
+) -> dict:
+    """Time one env on this process: physics alone, each camera alone, and full control steps."""
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    env = XArm7Env(task, image_size=image_size, fps=fps)
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    expert = make_expert(env, "clean", rng)
+    step_seconds, expert_seconds, episodes = 0.0, 0.0, 1
+    render = dict.fromkeys(CAMERAS, 0.0)
+    for _ in range(steps):
+        start = time.perf_counter()
+        action = expert.act(obs)
+        expert_seconds += time.perf_counter() - start
+        start = time.perf_counter()
+        obs, _, terminated, truncated, _ = env.step(action)
+        step_seconds += time.perf_counter() - start
+        for camera in CAMERAS:  # each camera once more on its own, for per-camera fps
+            start = time.perf_counter()
+            env.render_camera(camera)
+            render[camera] += time.perf_counter() - start
+        if terminated or truncated:
+            obs, _ = env.reset(seed=seed + episodes)
+            expert = make_expert(env, "clean", rng)
+            episodes += 1
+    physics_steps = steps * env.n_substeps
+    start = time.perf_counter()
+    mujoco.mj_step(env.model, env.data, nstep=physics_steps)
+    physics_only = time.perf_counter() - start
+    env.close()
+    control_steps_per_s = steps / step_seconds
+    return {
+        "task": task,
+        "image_size": image_size,
+        "fps": fps,
+        "control_steps": steps,
+        "physics_timestep_s": env.model.opt.timestep,
+        "substeps_per_control_step": env.n_substeps,
+        "physics_steps_per_s": physics_steps / physics_only,
+        "render_fps": {camera: steps / seconds for camera, seconds in render.items()},
+        "control_steps_per_s": control_steps_per_s,
+        "realtime_factor": control_steps_per_s / fps,
+        "expert_act_ms": 1000 * expert_seconds / steps,
+        "seed": seed,
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "platform": platform.platform(),
+            "mujoco": mujoco.__version__,
+            "gl": os.environ.get("MUJOCO_GL", ""),
+        },
+    }
+
+
+def write_json_atomic(path: Path, payload: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as tmp:
+        json.dump(payload, tmp, indent=2)
+    os.replace(tmp.name, path)
+
+
+@draccus.wrap()
+def main(cfg: SimBenchConfig) -> None:
+    result = measure_speed(cfg.task, cfg.image_size, cfg.fps, cfg.steps, cfg.seed)
+    result["command"] = (
+        f"python -m sim_xarm7.bench --task {cfg.task} --image_size {cfg.image_size} --fps {cfg.fps}"
+        f" --steps {cfg.steps} --seed {cfg.seed}"
+    )
+    if cfg.output is not None:
+        write_json_atomic(cfg.output, result)
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
