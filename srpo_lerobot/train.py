@@ -29,6 +29,7 @@ from lerobot.common.train_utils import (
 )
 from lerobot.configs import parser
 from lerobot.configs.default import DatasetConfig
+from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.train import TRAIN_CONFIG_NAME, TrainPipelineConfig
 from lerobot.datasets import EpisodeAwareSampler, LeRobotDatasetMetadata, compute_sampler_state
 from lerobot.datasets.factory import make_dataset
@@ -86,8 +87,27 @@ class SRPOTrainConfig(TrainPipelineConfig):
         if not self.dataset.repo_id:
             self.dataset.repo_id = f"local/{Path(self.dataset.root).name}"
         get_per_sample_loss(self.policy.type)
+        without_backbone_download(self.policy)
         if self.progress_path is None:
             self.progress_path = Path(self.dataset.root) / PROGRESS_FILENAME
+
+
+def without_backbone_download(policy: PreTrainedConfig) -> None:
+    """ACT/Diffusion default to ImageNet backbone weights, a download: default to none instead.
+
+    Diffusion then uses group norm (its batch norm is meant for pretrained statistics). An explicit
+    other choice of weights is kept.
+    """
+    fields = type(policy).__dataclass_fields__
+    if "pretrained_backbone_weights" not in fields:
+        return
+    default = fields["pretrained_backbone_weights"].default
+    if default is None or policy.pretrained_backbone_weights != default:
+        return
+    logging.info(f"pretrained_backbone_weights: {default} -> None (nothing is downloaded)")
+    policy.pretrained_backbone_weights = None
+    if "use_group_norm" in fields:
+        policy.use_group_norm = True
 
 
 def select_input_features(cfg: SRPOTrainConfig, meta: LeRobotDatasetMetadata) -> None:

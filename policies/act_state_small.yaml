@@ -1,0 +1,22 @@
+# ACT from state only (observation.state + observation.environment_state): the fast CPU recipe.
+# srpo-train --config_path=policies/act_state_small.yaml --dataset.root=DIR --output_dir=OUT --seed=S
+policy:
+  type: act
+  device: cpu
+  push_to_hub: false
+  pretrained_backbone_weights: null
+  chunk_size: 10
+  n_action_steps: 10
+  dim_model: 128
+  dim_feedforward: 512
+  n_heads: 4
+  n_encoder_layers: 2
+  n_decoder_layers: 1
+  n_vae_encoder_layers: 2
+  latent_dim: 16
+input_features: [observation.state, observation.environment_state]
+weighting: awr
+batch_size: 32
+steps: 2000
+save_freq: 500
+log_freq: 100

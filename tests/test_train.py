@@ -1,0 +1,331 @@
+"""srpo-train end to end on a small synthetic LeRobotDataset v3 and its progress file.
+
+The dataset has the contract's features (two small videos, state, environment state, action,
+next.success, per-episode success); actions follow a fixed linear map of the state in successful
+episodes and are noise in failed ones. The progress file's advantages are +1 on success frames and
+-1 on failure frames (a known rule), so AWR should learn the successful map.
+"""
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from lerobot.datasets import LeRobotDataset
+from lerobot.policies import make_pre_post_processors
+from lerobot.policies.act.modeling_act import ACTPolicy
+from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+from lerobot.processor import PolicyProcessorPipeline
+from safetensors.torch import load_file
+
+from srpo_lerobot import train as train_module
+from srpo_lerobot.per_sample_loss import PER_SAMPLE_LOSSES
+from srpo_lerobot.weighting import PROGRESS_FILENAME, ProgressFileError
+
+REPO = Path(__file__).resolve().parents[1]
+ENV_STATE_DIM = 6
+IMAGE_SIZE = 32
+EPISODE_LENGTH = 12
+SUCCESS = (True, False, True, False)
+TINY_ACT = [
+    "--policy.type=act",
+    "--policy.device=cpu",
+    "--policy.push_to_hub=false",
+    "--policy.chunk_size=4",
+    "--policy.n_action_steps=4",
+    "--policy.dim_model=32",
+    "--policy.dim_feedforward=64",
+    "--policy.n_heads=2",
+    "--policy.n_encoder_layers=1",
+    "--policy.n_decoder_layers=1",
+    "--policy.n_vae_encoder_layers=1",
+    "--policy.latent_dim=4",
+    "--input_features=[observation.state,observation.environment_state]",
+    "--batch_size=4",
+]
+STATE_TO_ACTION = np.random.default_rng(123).standard_normal((8, 8)).astype(np.float32) / 3
+
+
+def write_dataset(root: Path) -> None:
+    """A LeRobotDataset v3 with the recorder's features and per-episode `success` metadata."""
+    image = {
+        "dtype": "video",
+        "shape": (IMAGE_SIZE, IMAGE_SIZE, 3),
+        "names": ["height", "width", "channels"],
+    }
+    features = {
+        "observation.images.front": image,
+        "observation.images.wrist": image,
+        "observation.state": {"dtype": "float32", "shape": (8,), "names": None},
+        "observation.environment_state": {
+            "dtype": "float32",
+            "shape": (ENV_STATE_DIM,),
+            "names": None,
+        },
+        "action": {"dtype": "float32", "shape": (8,), "names": None},
+        "next.success": {"dtype": "bool", "shape": (1,), "names": None},
+    }
+    ds = LeRobotDataset.create(
+        "local/synthetic", fps=10, features=features, root=root, video_backend="pyav"
+    )
+    rng = np.random.default_rng(0)
+    for success in SUCCESS:
+        state = rng.standard_normal(8).astype(np.float32)
+        for t in range(EPISODE_LENGTH):
+            noise = rng.standard_normal(8).astype(np.float32)
+            action = state @ STATE_TO_ACTION if success else noise
+            ds.add_frame(
+                {
+                    "observation.images.front": rng.integers(0, 255, image["shape"], np.uint8),
+                    "observation.images.wrist": rng.integers(0, 255, image["shape"], np.uint8),
+                    "observation.state": state,
+                    "observation.environment_state": np.tile(state[:3], 2),
+                    "action": action.astype(np.float32),
+                    "next.success": np.array([success and t == EPISODE_LENGTH - 1]),
+                    "task": "put the apple in the bowl",
+                }
+            )
+            state = (0.8 * state + 0.3 * noise).astype(np.float32)
+        ds.save_episode(parallel_encoding=False)
+    ds.finalize()
+    # srpo-record stores per-episode success in the episode table; do the same here.
+    for path in (root / "meta" / "episodes").rglob("*.parquet"):
+        episodes = pd.read_parquet(path)
+        episodes["success"] = [SUCCESS[i] for i in episodes["episode_index"]]
+        episodes["expert_mode"] = [
+            "clean" if SUCCESS[i] else "drop" for i in episodes["episode_index"]
+        ]
+        episodes.to_parquet(path)
+
+
+def write_progress(root: Path, num_frames: int | None = None) -> None:
+    """The progress file srpo-score would write, from a known rule (success: +1, failure: -1)."""
+    frames = pd.read_parquet(next((root / "data").rglob("*.parquet")))
+    frames = frames[["index", "episode_index", "frame_index"]].head(num_frames)
+    success = np.array([SUCCESS[e] for e in frames["episode_index"]])
+    progress = np.where(success, (frames["frame_index"] + 1) / EPISODE_LENGTH, 0.2)
+    delta = np.diff(progress, prepend=0.0)
+    frames["progress"] = progress
+    frames["delta"] = delta
+    frames["advantage"] = np.where(success, 1.0, -1.0)
+    frames["progress_sparse"] = progress
+    frames["progress_dense"] = progress
+    frames.to_parquet(root / PROGRESS_FILENAME)
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("data") / "synthetic"
+    write_dataset(root)
+    write_progress(root)
+    return root
+
+
+def run_train(monkeypatch, *args: str) -> None:
+    """Run the srpo-train CLI in this process with `args`."""
+    monkeypatch.setattr(sys, "argv", ["srpo-train", *args])
+    train_module.main()
+
+
+def checkpoint_weights(out: Path, step: str = "last") -> dict[str, torch.Tensor]:
+    return load_file(out / "checkpoints" / step / "pretrained_model" / "model.safetensors")
+
+
+def assert_same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+
+
+def record_trained_frames(monkeypatch) -> list[torch.Tensor]:
+    """Make the ACT loss record the dataset `index` of every frame it trains on."""
+    act_loss = PER_SAMPLE_LOSSES["act"]
+    seen = []
+
+    def recording_loss(policy, batch):
+        seen.append(batch["index"].clone())
+        return act_loss(policy, batch)
+
+    monkeypatch.setitem(PER_SAMPLE_LOSSES, "act", recording_loss)
+    return seen
+
+
+def test_checkpoint_is_lerobot_loadable(dataset_root, tmp_path, monkeypatch):
+    """The default command leaves a policy + processors that LeRobot's own loaders accept."""
+    out = tmp_path / "run"
+    args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--weighting=awr", "--steps=3"]
+    run_train(monkeypatch, *args, f"--output_dir={out}", "--seed=1")
+    pretrained = out / "checkpoints" / "last" / "pretrained_model"
+    assert (out / "checkpoints" / "last").resolve() == out / "checkpoints" / "000003"
+    assert (
+        json.loads((out / "checkpoints/last/training_state/training_step.json").read_text())["step"]
+        == 3
+    )
+
+    policy = ACTPolicy.from_pretrained(pretrained).eval()
+    assert set(policy.config.input_features) == {
+        "observation.state",
+        "observation.environment_state",
+    }
+    preprocessor = PolicyProcessorPipeline.from_pretrained(
+        pretrained, config_filename="policy_preprocessor.json"
+    )
+    _, postprocessor = make_pre_post_processors(policy.config, pretrained_path=str(pretrained))
+    frame = LeRobotDataset("local/synthetic", root=dataset_root, video_backend="pyav")[0]
+    observation = {
+        key: frame[key][None] for key in ("observation.state", "observation.environment_state")
+    }
+    with torch.no_grad():
+        action = postprocessor(policy.select_action(preprocessor(observation)))
+    assert action.shape == (1, 8) and torch.isfinite(action).all()
+
+
+def test_same_seed_same_weights_and_resume_is_exact(dataset_root, tmp_path, monkeypatch):
+    """A run resumed from its step-3 checkpoint ends with the uninterrupted run's weights."""
+    args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--steps=6", "--save_freq=3"]
+    first, second, other_seed = tmp_path / "first", tmp_path / "second", tmp_path / "other"
+    run_train(monkeypatch, *args, f"--output_dir={first}", "--seed=7")
+    run_train(monkeypatch, *args, f"--output_dir={second}", "--seed=7")
+    assert_same_weights(checkpoint_weights(first), checkpoint_weights(second))
+    run_train(monkeypatch, *args, f"--output_dir={other_seed}", "--seed=8")
+    assert not torch.equal(
+        checkpoint_weights(first)["model.action_head.weight"],
+        checkpoint_weights(other_seed)["model.action_head.weight"],
+    )
+
+    # Interrupt `second` after its step-3 checkpoint: as if killed before step 6 was written.
+    shutil.rmtree(second / "checkpoints" / "000006")
+    (second / "checkpoints" / "last").unlink()
+    (second / "checkpoints" / "last").symlink_to("000003")
+    seen = record_trained_frames(monkeypatch)
+    run_train(monkeypatch, "--resume=true", f"--output_dir={second}")
+    assert len(seen) == 3  # only steps 4..6 ran
+    assert (second / "checkpoints" / "last").resolve().name == "000006"
+    assert_same_weights(checkpoint_weights(first), checkpoint_weights(second))
+
+
+def test_nan_loss_stops_and_keeps_last_good_checkpoint(dataset_root, tmp_path, monkeypatch):
+    act_loss = PER_SAMPLE_LOSSES["act"]
+    calls = []
+
+    def loss_that_turns_nan(policy, batch):
+        calls.append(1)
+        loss, metrics = act_loss(policy, batch)
+        return (loss * math.nan if len(calls) > 4 else loss), metrics
+
+    monkeypatch.setitem(PER_SAMPLE_LOSSES, "act", loss_that_turns_nan)
+    out = tmp_path / "run"
+    args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--steps=10", "--save_freq=3"]
+    with pytest.raises(train_module.NonFiniteLossError, match="step 5"):
+        run_train(monkeypatch, *args, f"--output_dir={out}", "--seed=1")
+    last = (out / "checkpoints" / "last").resolve()
+    assert last.name == "000004"  # the 4 finite updates are kept
+    assert all(torch.isfinite(w).all() for w in checkpoint_weights(out).values())
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["000003", "000004", "last"]
+
+
+def test_filtered_bc_trains_on_successful_episodes_only(dataset_root, tmp_path, monkeypatch):
+    seen = record_trained_frames(monkeypatch)
+    out = tmp_path / "run"
+    args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--weighting=filtered_bc", "--steps=6"]
+    run_train(monkeypatch, *args, f"--output_dir={out}", "--seed=1")
+    episodes = torch.cat(seen) // EPISODE_LENGTH
+    assert len(episodes) == 6 * 4 and all(SUCCESS[e] for e in episodes.tolist())
+
+
+@pytest.mark.parametrize(
+    ("setup", "message"),
+    [
+        (lambda root: (root / PROGRESS_FILENAME).unlink(), "srpo-score"),
+        (lambda root: write_progress(root, num_frames=EPISODE_LENGTH), "srpo-score"),
+    ],
+    ids=["missing", "other-dataset"],
+)
+def test_bad_progress_file_says_to_run_srpo_score(
+    dataset_root, tmp_path, monkeypatch, setup, message
+):
+    root = tmp_path / "copy"
+    shutil.copytree(dataset_root, root)
+    setup(root)
+    args = [f"--dataset.root={root}", *TINY_ACT, "--steps=1", f"--output_dir={tmp_path / 'o'}"]
+    with pytest.raises(ProgressFileError, match=message):
+        run_train(monkeypatch, *args)
+
+
+def test_unknown_policy_lists_known_ones(dataset_root, tmp_path, monkeypatch):
+    args = [f"--dataset.root={dataset_root}", "--policy.type=vqbet", "--policy.device=cpu"]
+    with pytest.raises(ValueError, match="known policies: act, diffusion"):
+        run_train(monkeypatch, *args, "--policy.push_to_hub=false", f"--output_dir={tmp_path}/o")
+
+
+TINY_DIFFUSION = [
+    "--policy.type=diffusion",
+    "--policy.device=cpu",
+    "--policy.push_to_hub=false",
+    "--policy.crop_shape=null",
+    "--policy.n_obs_steps=2",
+    "--policy.horizon=8",
+    "--policy.n_action_steps=4",
+    "--policy.down_dims=[16,32]",
+    "--policy.diffusion_step_embed_dim=16",
+    "--policy.spatial_softmax_num_keypoints=8",
+    "--policy.num_train_timesteps=20",
+    "--batch_size=2",
+]
+TINY_ACT_IMAGES = [a for a in TINY_ACT if not a.startswith(("--input_features", "--batch_size"))]
+
+
+@pytest.mark.parametrize(
+    ("policy_args", "policy_class"),
+    [(TINY_ACT_IMAGES + ["--batch_size=2"], ACTPolicy), (TINY_DIFFUSION, DiffusionPolicy)],
+    ids=["act", "diffusion"],
+)
+def test_trains_from_images(dataset_root, tmp_path, monkeypatch, policy_args, policy_class):
+    """Both policies train from the two cameras with defaults that download nothing."""
+    out = tmp_path / "run"
+    args = [f"--dataset.root={dataset_root}", *policy_args, "--weighting=awr", "--steps=2"]
+    run_train(monkeypatch, *args, f"--output_dir={out}", "--seed=1")
+    policy = policy_class.from_pretrained(out / "checkpoints" / "last" / "pretrained_model")
+    assert {"observation.images.front", "observation.images.wrist"} <= set(
+        policy.config.image_features
+    )
+    assert policy.config.pretrained_backbone_weights is None
+    assert getattr(policy.config, "use_group_norm", True)
+    assert all(torch.isfinite(w).all() for w in checkpoint_weights(out).values())
+
+
+def test_accelerate_two_processes_write_the_single_process_checkpoint_format(
+    dataset_root, tmp_path, monkeypatch
+):
+    """`accelerate launch` with 2 CPU processes trains one model in LeRobot's checkpoint layout."""
+    args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--steps=2", "--seed=3"]
+    single, multi = tmp_path / "single", tmp_path / "multi"
+    run_train(monkeypatch, *args, f"--output_dir={single}")
+    launch = [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu"]
+    launch += ["--num_processes=2", "--num_machines=1", "--mixed_precision=no"]
+    launch += ["--dynamo_backend=no", "-m", "srpo_lerobot.train"]
+    done = subprocess.run(
+        [*launch, *args, f"--output_dir={multi}"], cwd=REPO, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+
+    def layout(out: Path) -> list[str]:
+        last = out / "checkpoints" / "last"
+        return sorted(str(p.relative_to(last)) for p in last.rglob("*"))
+
+    assert layout(multi) == layout(single)
+    step = json.loads((multi / "checkpoints/last/training_state/training_step.json").read_text())
+    assert step == {"step": 2, "num_processes": 2, "batch_size": 4}
+    config = "checkpoints/last/pretrained_model/config.json"
+    assert json.loads((multi / config).read_text()) == json.loads((single / config).read_text())
+    multi_weights, single_weights = checkpoint_weights(multi), checkpoint_weights(single)
+    assert {k: v.shape for k, v in multi_weights.items()} == {
+        k: v.shape for k, v in single_weights.items()
+    }
+    ACTPolicy.from_pretrained(multi / "checkpoints" / "last" / "pretrained_model")
