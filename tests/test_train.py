@@ -283,7 +283,7 @@ TINY_ACT_IMAGES = [a for a in TINY_ACT if not a.startswith(("--input_features", 
 
 @pytest.mark.parametrize(
     ("policy_args", "policy_class"),
-    [(TINY_ACT_IMAGES + ["--batch_size=2"], ACTPolicy), (TINY_DIFFUSION, DiffusionPolicy)],
+    [([*TINY_ACT_IMAGES, "--batch_size=2"], ACTPolicy), (TINY_DIFFUSION, DiffusionPolicy)],
     ids=["act", "diffusion"],
 )
 def test_trains_from_images(dataset_root, tmp_path, monkeypatch, policy_args, policy_class):
