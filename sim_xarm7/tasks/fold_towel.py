@@ -224,9 +224,9 @@ class FoldTowel(Task):
         return 0
 
     def stage_fraction(self) -> float:
+        stage = self.stage()
         cfg = self.config
         v = self.vertices()
-        stage = self.stage()
         if stage == 0:
             return 1.0 - np.linalg.norm(self.tcp_position() - v[self.moved_corner]) / self._reach0
         if stage == 2:
