@@ -4,7 +4,6 @@ policy:
   type: act
   device: cpu
   push_to_hub: false
-  pretrained_backbone_weights: null
   chunk_size: 10
   n_action_steps: 10
   dim_model: 128

@@ -35,6 +35,7 @@ from lerobot.datasets import EpisodeAwareSampler, LeRobotDatasetMetadata, comput
 from lerobot.datasets.factory import make_dataset
 from lerobot.optim.factory import make_optimizer_and_scheduler
 from lerobot.policies import make_policy, make_pre_post_processors
+from lerobot.scripts.lerobot_train import _dataloader_worker_kwargs
 from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
 from lerobot.utils.feature_utils import dataset_to_policy_features
 from lerobot.utils.random_utils import set_seed
@@ -221,6 +222,7 @@ def train(cfg: SRPOTrainConfig) -> Path:
         generator=torch.Generator().manual_seed(cfg.seed),
         pin_memory=device.type == "cuda",
         drop_last=False,
+        **_dataloader_worker_kwargs(cfg),
     )
     model, optimizer, dataloader, lr_scheduler = accelerator.prepare(
         PerSampleLossModel(policy), optimizer, dataloader, lr_scheduler

@@ -329,3 +329,23 @@ def test_accelerate_two_processes_write_the_single_process_checkpoint_format(
         k: v.shape for k, v in single_weights.items()
     }
     ACTPolicy.from_pretrained(multi / "checkpoints" / "last" / "pretrained_model")
+
+
+@pytest.mark.parametrize("recipe", sorted((REPO / "policies").glob("*.yaml")), ids=lambda p: p.stem)
+def test_policy_recipes_parse_into_trainable_configs(recipe, dataset_root, tmp_path, monkeypatch):
+    args = [f"--dataset.root={dataset_root}", f"--output_dir={tmp_path / 'o'}", "--seed=0"]
+    monkeypatch.setattr(sys, "argv", ["srpo-train", *args])
+    cfg = train_module.SRPOTrainConfig.from_pretrained(recipe, cli_args=args)
+    cfg.validate()
+    assert cfg.policy.type in PER_SAMPLE_LOSSES and cfg.weighting == "awr"
+    assert cfg.policy.pretrained_backbone_weights is None
+
+
+def test_state_recipe_runs(dataset_root, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    recipe = REPO / "policies" / "act_state_small.yaml"
+    args = [f"--config_path={recipe}", f"--dataset.root={dataset_root}", "--steps=2"]
+    run_train(monkeypatch, *args, "--batch_size=4", f"--output_dir={out}", "--seed=0")
+    assert (
+        ACTPolicy.from_pretrained(out / "checkpoints/last/pretrained_model").config.chunk_size == 10
+    )
