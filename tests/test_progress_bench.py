@@ -1,0 +1,54 @@
+"""srpo-bench progress on the synthetic dataset: the 7:3 selection and the files it writes."""
+
+import json
+
+import pytest
+from progress_synthetic import session_dataset
+
+from srpo_lerobot.bench_progress import ProgressBenchConfig, balanced_episodes, run_benchmark
+from srpo_lerobot.encoders.world_model import WorldModelConfig
+from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return session_dataset(tmp_path_factory)
+
+
+def test_selection_keeps_the_paper_ratio_per_task(root):
+    reader = EpisodeReader(DatasetConfig(root=root))
+    episodes, counts = balanced_episodes(reader, seed=0)
+    for (
+        c
+    ) in counts.values():  # 6 successes and 3 failures per task -> 6 : 2 is the closest to 7 : 3
+        assert (c["successes"], c["failures"]) == (5, 2)
+    assert len(episodes) == sum(c["successes"] + c["failures"] for c in counts.values())
+    assert balanced_episodes(reader, seed=0)[0] == episodes
+
+
+def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
+    cfg = ProgressBenchConfig(
+        dataset=DatasetConfig(root=root),
+        world_model=WorldModelConfig(steps=20, batch_pairs=8),
+        output_dir=tmp_path / "results",
+        work_dir=tmp_path / "work",
+        measure_memory=False,
+    )
+    report = run_benchmark(cfg)
+    saved = json.loads((tmp_path / "results" / "progress.json").read_text())
+    assert set(saved["encoders"]) == {"world_model", "random_cnn", "pixel"}
+    for entry in saved["encoders"].values():
+        avg = entry["metrics"]["average"]
+        assert set(avg) >= {
+            "SC",
+            "Mono",
+            "MMD",
+            "JSD",
+            "SMD",
+            "GT_spearman_success",
+            "GT_spearman_failure",
+        }
+        assert -1 <= avg["SC"] <= 1 and 0 <= avg["JSD"] <= 0.6932
+    assert "SMD>=10x_pixel" in report["goals_met"]
+    assert (tmp_path / "results" / "progress_curves.png").stat().st_size > 1000
+    assert "| world_model |" in (tmp_path / "results" / "progress.md").read_text()
