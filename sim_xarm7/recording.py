@@ -181,6 +181,15 @@ class EpisodeSimulator:
         return self._envs[task]
 
     def run(self, plan: EpisodePlan) -> EpisodeRecord:
+        try:
+            return self._run(plan)
+        except Exception as error:
+            raise RuntimeError(
+                f"episode {plan.index} failed to simulate ({plan}); rerun it alone with "
+                f"EpisodeSimulator(image_size={self.image_size}, fps={self.fps}).run(plan): {error!r}"
+            ) from error
+
+    def _run(self, plan: EpisodePlan) -> EpisodeRecord:
         env = self.env(plan.task)
         obs, info = env.reset(seed=plan.env_seed)
         expert = make_expert(env, plan.mode, np.random.default_rng(plan.expert_seed))

@@ -11,12 +11,13 @@ after every `resume`, so committed files are never rewritten by later segments.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
 import os
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import pandas as pd
@@ -28,6 +29,7 @@ from lerobot.utils.utils import SuppressProgressBars
 logger = logging.getLogger(__name__)
 
 STATE_PATH = "meta/srpo_record.json"
+LOCK_PATH = "meta/.srpo_record.lock"
 COMMITTED_DIRS = ("data", "videos", "meta/episodes")
 VIDEO_BACKEND = "pyav"  # torchcodec cannot load on these machines
 
@@ -39,14 +41,31 @@ def write_atomically(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
+def lock_for_writing(root: Path) -> IO:
+    """Hold an exclusive lock on `root` (released when the returned file closes or the process
+    dies), so a second writer, or a rollback under a live writer, cannot happen."""
+    handle = (root / LOCK_PATH).open("a")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        raise BlockingIOError(
+            f"another srpo-record process is writing {root}; wait for it or stop it first"
+        ) from None
+    return handle
+
+
 class CheckpointedDataset:
     """Append-only episode writer over `LeRobotDataset` with crash-safe commits."""
 
-    def __init__(self, dataset: LeRobotDataset, root: Path, repo_id: str, state: dict[str, Any]):
+    def __init__(
+        self, dataset: LeRobotDataset, root: Path, repo_id: str, state: dict[str, Any], lock: IO
+    ):
         self._dataset = dataset
         self.root = root
         self.repo_id = repo_id
         self._state = state
+        self._lock = lock
         self._pending_labels: dict[int, dict[str, Any]] = {}
 
     @classmethod
@@ -72,9 +91,9 @@ class CheckpointedDataset:
             video_backend=VIDEO_BACKEND,
             streaming_encoding=True,
         )
-        writer = cls(
-            dataset, root, repo_id, {"recipe": recipe, "episodes": 0, "frames": 0, "files": []}
-        )
+        lock = lock_for_writing(root)
+        state = {"recipe": recipe, "episodes": 0, "frames": 0, "files": []}
+        writer = cls(dataset, root, repo_id, state, lock)
         writer._write_state()
         return writer
 
@@ -105,6 +124,7 @@ class CheckpointedDataset:
                 f"cannot resume {root} with a different recipe ({details}). Resume with the stored "
                 "values or record into a new --dataset.root."
             )
+        lock = lock_for_writing(root)
         removed = cls._roll_back(root, state)
         if removed:
             logger.warning(
@@ -116,7 +136,7 @@ class CheckpointedDataset:
         dataset = LeRobotDataset.resume(
             repo_id, root=root, video_backend=VIDEO_BACKEND, streaming_encoding=True
         )
-        return cls(dataset, root, repo_id, state)
+        return cls(dataset, root, repo_id, state, lock)
 
     @property
     def committed_episodes(self) -> int:
@@ -164,6 +184,8 @@ class CheckpointedDataset:
             self._dataset = LeRobotDataset.resume(
                 self.repo_id, root=self.root, video_backend=VIDEO_BACKEND, streaming_encoding=True
             )
+        else:
+            self._lock.close()
 
     def _add_labels(self, path: Path) -> None:
         table = pq.read_table(path)

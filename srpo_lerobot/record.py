@@ -180,8 +180,10 @@ def record_into(
             frames += episode.length
             if writer.num_episodes - writer.committed_episodes >= cfg.dataset.commit_every:
                 writer.commit()
+            done = sum(outcomes.values())
             successes = sum(n for (_, _, ok), n in outcomes.items() if ok)
-            progress.set_postfix(success=f"{successes / sum(outcomes.values()):.0%}")
+            rate = done / (time.perf_counter() - start)
+            progress.set_postfix_str(f"{rate:.2f} ep/s, success {successes / done:.0%}")
             progress.update()
     finally:
         progress.close()

@@ -27,12 +27,21 @@ from sim_xarm7.recording import (
 )
 from sim_xarm7.tasks import TASKS
 from srpo_lerobot.checkpointed_dataset import STATE_PATH
-from srpo_lerobot.record import RecordConfig, RecordDatasetConfig, main, record, validate
+from srpo_lerobot.record import (
+    RecordConfig,
+    RecordDatasetConfig,
+    main,
+    open_dataset,
+    record,
+    validate,
+)
 
-# Small images keep rendering cheap; failure modes run to the time limit, so tests mostly use clean.
+# Small images keep rendering cheap. Failures run to the time limit (200 steps), so the tests use
+# few of them: with this seed and MIX the plans are clean, clean, grasp_miss.
 IMAGE_SIZE = 32
 FPS = 10
-SEED = 7
+SEED = 6
+MIX = {"clean": 0.6, "grasp_miss": 0.4}
 
 
 def config(root: Path, **overrides) -> RecordConfig:
@@ -43,7 +52,7 @@ def config(root: Path, **overrides) -> RecordConfig:
         "fps": FPS,
         "seed": SEED,
     }
-    fields |= {"mix": {"clean": 0.6, "grasp_miss": 0.4}, "num_workers": 0}
+    fields |= {"mix": MIX, "num_workers": 0}
     dataset = RecordDatasetConfig(root=root, commit_every=overrides.pop("commit_every", 10))
     return RecordConfig(**(fields | overrides), dataset=dataset)
 
@@ -160,9 +169,21 @@ def test_existing_root_is_never_overwritten(tmp_path):
 def test_resume_with_a_different_recipe_is_refused(recorded):
     cfg, _ = recorded
     before = (cfg.dataset.root / STATE_PATH).read_text()
-    with pytest.raises(ValueError, match="seed: stored 7, asked 8"):
-        record(config(cfg.dataset.root, seed=8, num_episodes=5, resume=True))
+    with pytest.raises(ValueError, match=f"seed: stored {SEED}, asked {SEED + 1}"):
+        record(config(cfg.dataset.root, seed=SEED + 1, num_episodes=5, resume=True))
     assert (cfg.dataset.root / STATE_PATH).read_text() == before
+
+
+def test_a_second_writer_is_refused(recorded):
+    cfg, _ = recorded
+    same = config(cfg.dataset.root, resume=True)
+    writer = open_dataset(same)
+    try:
+        with pytest.raises(BlockingIOError, match="another srpo-record process is writing"):
+            open_dataset(same)
+    finally:
+        writer.commit(reopen=False)
+    assert open_dataset(same).committed_episodes == 3  # the lock went with the first writer
 
 
 def _start_cli(root: Path, *args: str) -> subprocess.Popen:
