@@ -7,7 +7,9 @@ Episode i starts from env seed `seed + i`, lerobot-eval's numbering, so both too
 same episodes; every episode also reseeds torch, so a result depends on (seed, i) alone, never on
 which worker ran it. The policy is loaded as lerobot-eval loads it (config, weights, its own
 pre/post processors, `preprocess_observation` plus the task string), so any LeRobot policy runs.
-Writes EVAL/eval_info.json (per-episode rows + aggregates) and EVAL/videos/episode_XXXX.mp4.
+Writes EVAL/eval_info.json (per-episode rows + aggregates) and EVAL/videos/episode_XXXX.mp4;
+`--record_root=DIR` also records every rollout into a new LeRobotDataset with srpo-record's
+features and labels (expert_mode "policy"), ready for srpo-score / srpo-retrain.
 """
 
 from __future__ import annotations
@@ -48,12 +50,17 @@ from tqdm import tqdm
 
 from sim_xarm7.lerobot_env import SimXArm7EnvConfig, make_task_env
 from sim_xarm7.model import CAMERAS
-from sim_xarm7.tasks import TASKS
+from sim_xarm7.recording import CAMERA_KEYS, FRAME_FEATURES, dataset_features
+from sim_xarm7.tasks import ENV_STATE_DIM, TASKS
+from srpo_lerobot.checkpointed_dataset import CheckpointedDataset
+from srpo_lerobot.record import ROBOT_TYPE
 
 logger = logging.getLogger(__name__)
 
 EVAL_INFO_FILENAME = "eval_info.json"
 VIDEOS_DIR = "videos"
+RECORDED_MODE = "policy"  # expert_mode label of recorded rollouts
+RECORD_COMMIT_EVERY = 10  # episodes between commits of --record_root
 DEFAULT_IMAGE_SIZE = 96  # camera size when the policy reads no images (videos only)
 
 
@@ -83,6 +90,8 @@ class SRPOEvalConfig:
     fps: int = 10
     # Swap target and distractor mid-episode (tasks that support it).
     swap_targets: bool = False
+    # Also record every rollout into a new LeRobotDataset at this root (must not exist).
+    record_root: Path | None = None
 
 
 @dataclass
@@ -98,6 +107,9 @@ class EpisodeResult:
     final_stage: str
     task_description: str
     video: str | None
+
+
+Frames = dict[str, np.ndarray]  # dataset feature name -> (T, ...) array, as srpo-record writes
 
 
 def checkpoint_path(path: Path | None) -> Path:
@@ -219,29 +231,40 @@ class EpisodeRunner:
         action = self.env_postprocessor({ACTION: self.postprocessor(action)})[ACTION]
         return action.to("cpu").numpy()[0]
 
-    def run(self, episode_index: int) -> EpisodeResult:
+    def run(self, episode_index: int) -> tuple[EpisodeResult, Frames | None]:
+        """Roll out episode `episode_index`; its dataset frames too when recording."""
         seed = self.cfg.seed + episode_index
         record_video = episode_index < self.cfg.num_videos
-        env = self.env(render=self.needs_cameras or record_video)
+        record = self.cfg.record_root is not None
+        env = self.env(render=self.needs_cameras or record_video or record)
         set_seed(seed)
         self.policy.reset()
         obs, info = env.reset(seed=seed)
         description = env.unwrapped.task_description
-        frames = [side_by_side(obs)] if record_video else []
+        video_frames = [side_by_side(obs)] if record_video else []
+        columns: dict[str, list] = {key: [] for key in FRAME_FEATURES}
         progress = [info["progress"]]
-        length, done = 0, False
+        done = False
         while not done:
-            obs, _, terminated, truncated, info = env.step(self.select_action(obs, description))
-            length += 1
+            action = self.select_action(obs, description)
+            next_obs, _, terminated, truncated, info = env.step(action)
+            if record:
+                append_frame(columns, obs, action, info, progress[-1])
+            obs = next_obs
             progress.append(info["progress"])
             if record_video:
-                frames.append(side_by_side(obs))
+                video_frames.append(side_by_side(obs))
             done = terminated or truncated
         video = None
         if record_video:
             video = Path(VIDEOS_DIR) / f"episode_{episode_index:04d}.mp4"
-            write_video_atomically(self.output_dir / video, frames, self.cfg.fps)
-        return EpisodeResult(
+            write_video_atomically(self.output_dir / video, video_frames, self.cfg.fps)
+        frames = None
+        if record:
+            frames = {key: np.asarray(values) for key, values in columns.items()}
+            frames["sim.progress"] = frames["sim.progress"].astype(np.float32)
+        length = len(progress) - 1
+        result = EpisodeResult(
             episode_index=episode_index,
             seed=seed,
             success=bool(info["is_success"]),
@@ -252,11 +275,26 @@ class EpisodeRunner:
             task_description=description,
             video=None if video is None else str(video),
         )
+        return result, frames
 
     def close(self) -> None:
         for env in self._envs.values():
             env.close()
         self._envs.clear()
+
+
+def append_frame(
+    columns: dict[str, list], obs: dict[str, Any], action: np.ndarray, info: dict, progress: float
+) -> None:
+    """Frame t as srpo-record stores it: observation t, the action taken from it, the detector
+    after that action, and the ground-truth progress of observation t."""
+    for camera, key in CAMERA_KEYS.items():
+        columns[key].append(obs["pixels"][camera])
+    columns["observation.state"].append(obs["agent_pos"])
+    columns["observation.environment_state"].append(obs["environment_state"])
+    columns["action"].append(np.asarray(action, dtype=np.float32))
+    columns["next.success"].append([bool(info["is_success"])])
+    columns["sim.progress"].append([progress])
 
 
 def side_by_side(obs: dict[str, Any]) -> np.ndarray:
@@ -287,13 +325,13 @@ def _init_worker(cfg: SRPOEvalConfig, policy_cfg: PreTrainedConfig, output_dir: 
     _worker_runner = EpisodeRunner(cfg, policy_cfg, output_dir)
 
 
-def _run_in_worker(episode_index: int) -> EpisodeResult:
+def _run_in_worker(episode_index: int) -> tuple[EpisodeResult, Frames | None]:
     return _worker_runner.run(episode_index)
 
 
 def run_episodes(
     cfg: SRPOEvalConfig, policy_cfg: PreTrainedConfig, output_dir: Path
-) -> Iterator[EpisodeResult]:
+) -> Iterator[tuple[EpisodeResult, Frames | None]]:
     """Episodes 0..num_episodes-1 on `cfg.num_workers` processes, yielded in index order."""
     if cfg.num_workers == 0:
         runner = EpisodeRunner(cfg, policy_cfg, output_dir)
@@ -312,7 +350,7 @@ def run_episodes(
         initializer=_init_worker,
         initargs=(cfg, policy_cfg, output_dir),
     )
-    in_flight: deque[Future[EpisodeResult]] = deque()
+    in_flight: deque[Future[tuple[EpisodeResult, Frames | None]]] = deque()
     try:
         for i in range(cfg.num_episodes):
             in_flight.append(pool.submit(_run_in_worker, i))
@@ -353,6 +391,32 @@ def validate(cfg: SRPOEvalConfig) -> None:
         raise ValueError(f"--episode_length must be >= 1 (or omitted), got {cfg.episode_length}")
     if cfg.task not in TASKS:
         raise ValueError(f"unknown task {cfg.task!r}; valid tasks: {', '.join(sorted(TASKS))}")
+    if cfg.record_root is not None and Path(cfg.record_root).exists():
+        raise FileExistsError(
+            f"--record_root={cfg.record_root} already exists; choose a new folder (a dataset is "
+            "never overwritten)"
+        )
+
+
+def open_recording(cfg: SRPOEvalConfig, policy_cfg: PreTrainedConfig) -> CheckpointedDataset | None:
+    """srpo-record's crash-safe writer, so recorded rollouts load like recorded demonstrations."""
+    if cfg.record_root is None:
+        return None
+    image_size = camera_image_size(policy_cfg)
+    return CheckpointedDataset.create(
+        Path(cfg.record_root),
+        f"local/{Path(cfg.record_root).name}",
+        fps=cfg.fps,
+        features=dataset_features(image_size, ENV_STATE_DIM),
+        recipe={
+            "policy": str(policy_cfg.pretrained_path),
+            "task": cfg.task,
+            "seed": cfg.seed,
+            "image_size": image_size,
+            "fps": cfg.fps,
+        },
+        robot_type=ROBOT_TYPE,
+    )
 
 
 def evaluate(cfg: SRPOEvalConfig) -> dict[str, Any]:
@@ -363,12 +427,26 @@ def evaluate(cfg: SRPOEvalConfig) -> dict[str, Any]:
     output_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     episodes: list[EpisodeResult] = []
+    recording = open_recording(cfg, policy_cfg)
     progress = tqdm(total=cfg.num_episodes, unit="ep", desc="srpo-eval", dynamic_ncols=True)
-    for episode in run_episodes(cfg, policy_cfg, output_dir):
-        episodes.append(episode)
-        progress.set_postfix(success=f"{np.mean([e.success for e in episodes]):.0%}")
-        progress.update()
-    progress.close()
+    try:
+        for episode, frames in run_episodes(cfg, policy_cfg, output_dir):
+            episodes.append(episode)
+            if recording is not None:
+                labels = {
+                    "success": episode.success,
+                    "expert_mode": RECORDED_MODE,
+                    "task_name": cfg.task,
+                }
+                recording.add_episode(frames, task=episode.task_description, labels=labels)
+                if recording.num_episodes - recording.committed_episodes >= RECORD_COMMIT_EVERY:
+                    recording.commit()
+            progress.set_postfix(success=f"{np.mean([e.success for e in episodes]):.0%}")
+            progress.update()
+    finally:
+        progress.close()
+        if recording is not None:
+            recording.commit(reopen=False)  # an interrupted run keeps every saved rollout
     wall = time.perf_counter() - start
     info = {
         "policy": {"path": str(policy_cfg.pretrained_path), "type": policy_cfg.type},
@@ -384,10 +462,11 @@ def evaluate(cfg: SRPOEvalConfig) -> dict[str, Any]:
 def main() -> None:
     init_logging()
     os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder of --record_root is verbose otherwise
     cfg = draccus.parse(SRPOEvalConfig, args=sys.argv[1:])
     try:
         info = evaluate(cfg)
-    except (ValueError, FileNotFoundError) as error:
+    except (ValueError, OSError) as error:
         sys.exit(f"srpo-eval: error: {error}")
     agg = info["aggregated"]
     low, high = agg["success_rate_ci95"]

@@ -11,12 +11,14 @@ import numpy as np
 import pytest
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.datasets import LeRobotDataset
 from lerobot.policies import make_pre_post_processors
 from lerobot.policies.act.configuration_act import ACTConfig
 from lerobot.policies.act.modeling_act import ACTPolicy
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
 from sim_xarm7.env import XArm7Env
+from sim_xarm7.recording import dataset_features
 from sim_xarm7.tasks import ENV_STATE_DIM
 from srpo_lerobot import eval as eval_module
 from srpo_lerobot.eval import PolicyPathConfig, SRPOEvalConfig, evaluate, wilson_interval
@@ -80,8 +82,9 @@ def eval_config(checkpoint: Path, output_dir: Path, **overrides) -> SRPOEvalConf
     )
 
 
-def test_eval_info_rows_aggregates_and_videos(checkpoint, tmp_path):
-    info = evaluate(eval_config(checkpoint, tmp_path, num_videos=1))
+def test_eval_info_rows_aggregates_videos_and_recording(checkpoint, tmp_path):
+    record_root = tmp_path / "rollouts"
+    info = evaluate(eval_config(checkpoint, tmp_path, num_videos=1, record_root=record_root))
     written = json.loads((tmp_path / "eval_info.json").read_text())
     assert written == json.loads(json.dumps(info))
     rows = written["per_episode"]
@@ -101,6 +104,22 @@ def test_eval_info_rows_aggregates_and_videos(checkpoint, tmp_path):
         frames = list(container.decode(video=0))
     assert len(frames) == EPISODE_LENGTH + 1  # the reset observation and one per step
     assert (frames[0].height, frames[0].width) == (96, 2 * 96)  # front | wrist
+
+    # The rollouts as a dataset srpo-score / srpo-train read: one frame per step, labelled.
+    recorded = LeRobotDataset("local/rollouts", root=record_root, video_backend="pyav")
+    assert recorded.meta.total_episodes == 3 and recorded.meta.total_frames == 3 * EPISODE_LENGTH
+    labels = recorded.meta.episodes
+    assert list(labels["success"]) == [r["success"] for r in rows]
+    assert set(labels["expert_mode"]) == {"policy"} and set(labels["task_name"]) == {TASK}
+    assert set(recorded.features) >= set(dataset_features(96, ENV_STATE_DIM))
+    first = recorded[0]
+    assert first["task"] == rows[0]["task_description"]
+    assert first["observation.images.front"].shape == (3, 96, 96)
+    progress = np.array([recorded[i]["sim.progress"].item() for i in range(EPISODE_LENGTH)])
+    # frame t holds the progress of observation t; the row adds the state after the last step
+    assert max(progress.max(), rows[0]["final_progress"]) == pytest.approx(rows[0]["max_progress"])
+    with pytest.raises(FileExistsError, match="already exists"):
+        evaluate(eval_config(checkpoint, tmp_path / "again", record_root=record_root))
 
 
 def test_same_seed_same_result_whatever_the_workers(checkpoint, tmp_path):
