@@ -6,7 +6,7 @@
 <mujoco model="xarm7 table scene">
   <include file="xarm7.xml"/>
 
-  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="5"/>
+  <option timestep="0.004" integrator="implicitfast" cone="elliptic" impratio="5"/>
 
   <visual>
     <quality shadowsize="0" offsamples="0"/>

@@ -90,8 +90,10 @@
                     <body name="gripper_base" gravcomp="1">
                       <inertial pos="0 0 0.06" mass="0.6" diaginertia="0.0012 0.0012 0.0006"/>
                       <geom class="gripper" size="0.03 0.05 0.05" pos="0 0 0.05"/>
-                      <camera name="wrist" pos="0.06 0 0.045" xyaxes="0 -1 0 -0.9 0 -0.44"
-                        fovy="75"/>
+                      <geom type="box" size="0.02 0.015 0.012" pos="0.045 0 0.06" contype="0"
+                        conaffinity="0" material="xarm_grey" mass="0"/>
+                      <camera name="wrist" pos="0.07 0 0.06" xyaxes="0 -1 0 -0.98 0 -0.2"
+                        fovy="80"/>
                       <site name="tcp" pos="0 0 0.172" group="4"/>
                       <body name="left_finger" pos="0 0 0.148" gravcomp="1">
                         <inertial pos="0 0.005 0" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
