@@ -31,7 +31,13 @@ from lerobot.configs import parser
 from lerobot.configs.default import DatasetConfig
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.train import TRAIN_CONFIG_NAME, TrainPipelineConfig
-from lerobot.datasets import EpisodeAwareSampler, LeRobotDatasetMetadata, compute_sampler_state
+from lerobot.datasets import (
+    EpisodeAwareSampler,
+    LeRobotDataset,
+    LeRobotDatasetMetadata,
+    compute_sampler_state,
+)
+from lerobot.datasets.dataset_reader import DatasetReader
 from lerobot.datasets.factory import make_dataset
 from lerobot.optim.factory import make_optimizer_and_scheduler
 from lerobot.policies import make_policy, make_pre_post_processors
@@ -85,6 +91,11 @@ class SRPOTrainConfig(TrainPipelineConfig):
         super().validate()
         if self.dataset.root is None:
             raise ValueError("--dataset.root is required: the folder of a LeRobotDataset (v3)")
+        if not (Path(self.dataset.root) / "meta" / "info.json").is_file():
+            raise FileNotFoundError(
+                f"No LeRobotDataset at --dataset.root={self.dataset.root} (meta/info.json is "
+                "missing): record one with srpo-record, or fix the path."
+            )
         if not self.dataset.repo_id:
             self.dataset.repo_id = f"local/{Path(self.dataset.root).name}"
         get_per_sample_loss(self.policy.type)
@@ -122,6 +133,38 @@ def select_input_features(cfg: SRPOTrainConfig, meta: LeRobotDatasetMetadata) ->
             f"--input_features {unknown} are not in the dataset; it has: {', '.join(features)}"
         )
     cfg.policy.input_features = {key: features[key] for key in cfg.input_features}
+
+
+class PolicyVideosReader(DatasetReader):
+    """LeRobot's frame reader, decoding only the videos the policy reads (none if state only)."""
+
+    def __init__(self, video_keys: set[str], **reader_args):
+        super().__init__(**reader_args)
+        self.video_keys = video_keys
+
+    def _get_query_timestamps(self, current_ts, query_indices=None):
+        timestamps = super()._get_query_timestamps(current_ts, query_indices)
+        return {key: ts for key, ts in timestamps.items() if key in self.video_keys}
+
+
+def decode_policy_videos_only(dataset: LeRobotDataset, policy: PreTrainedConfig) -> None:
+    """Skip decoding cameras the policy ignores: video decoding dominates state-only steps."""
+    video_keys = set(dataset.meta.video_keys) & set(policy.image_features)
+    if video_keys == set(dataset.meta.video_keys) or dataset.image_transforms is not None:
+        return  # image transforms expect every camera
+    dataset.reader = PolicyVideosReader(
+        video_keys,
+        meta=dataset.meta,
+        root=dataset.root,
+        episodes=dataset.episodes,
+        tolerance_s=dataset.tolerance_s,
+        video_backend=dataset._video_backend,
+        delta_timestamps=dataset.delta_timestamps,
+        image_transforms=dataset.image_transforms,
+        return_uint8=dataset._return_uint8,
+        depth_output_unit=dataset._depth_output_unit,
+    )
+    dataset.reader.load_and_activate()
 
 
 def make_processors(cfg: SRPOTrainConfig, dataset, device: torch.device):
@@ -177,6 +220,7 @@ def train(cfg: SRPOTrainConfig) -> Path:
     select_input_features(cfg, meta)
     dataset = make_dataset(cfg)
     policy = make_policy(cfg.policy, ds_meta=dataset.meta)
+    decode_policy_videos_only(dataset, policy.config)
     preprocessor, postprocessor = make_processors(cfg, dataset, device)
     optimizer, lr_scheduler = make_optimizer_and_scheduler(cfg, policy)
     weighter = weighting.make(
@@ -319,6 +363,8 @@ def resume_argv(argv: list[str]) -> list[str]:
 
 
 def main() -> None:
+    # The project's own policies (srpo_lerobot.policies.*) register their configs and losses.
+    parser.load_plugin("srpo_lerobot.policies")
     # LeRobot's config parser reads sys.argv, so the resume shorthand is expanded in place.
     sys.argv[1:] = resume_argv(sys.argv[1:])
     train()

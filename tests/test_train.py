@@ -150,6 +150,8 @@ def record_trained_frames(monkeypatch) -> list[torch.Tensor]:
 
     def recording_loss(policy, batch):
         seen.append(batch["index"].clone())
+        if not policy.config.image_features:  # state-only runs do not decode the videos
+            assert not any(key.startswith("observation.images") for key in batch)
         return act_loss(policy, batch)
 
     monkeypatch.setitem(PER_SAMPLE_LOSSES, "act", recording_loss)
@@ -255,6 +257,12 @@ def test_bad_progress_file_says_to_run_srpo_score(
     setup(root)
     args = [f"--dataset.root={root}", *TINY_ACT, "--steps=1", f"--output_dir={tmp_path / 'o'}"]
     with pytest.raises(ProgressFileError, match=message):
+        run_train(monkeypatch, *args)
+
+
+def test_missing_dataset_is_a_clear_error(tmp_path, monkeypatch):
+    args = [f"--dataset.root={tmp_path / 'nowhere'}", *TINY_ACT, f"--output_dir={tmp_path}/o"]
+    with pytest.raises(FileNotFoundError, match="No LeRobotDataset at"):
         run_train(monkeypatch, *args)
 
 
