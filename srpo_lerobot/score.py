@@ -166,7 +166,9 @@ def _encode_pass(
                 elif embeddings.shape[1] <= MAX_CACHED_WIDTH:
                     record["prefix"] = embeddings.astype(np.float32)
             _atomic_npz(path, **record)
-        record = {k: (v.item() if v.ndim == 0 else v) for k, v in record.items()}
+        # failures' prefix embeddings stay on disk until pass 2: memory holds one episode's at a time
+        record = {k: (v.item() if v.ndim == 0 else v) for k, v in record.items() if k != "prefix"}
+        record["cache_path"] = path
         if record["problem"]:
             logger.warning("Episode %d not scored: %s", record["episode_index"], record["problem"])
             skipped.append(
@@ -252,7 +254,8 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
         if task not in references:
             r["progress"] = np.zeros(len(r["index"]))
             continue
-        prefix = r.get("prefix")
+        with np.load(r["cache_path"], allow_pickle=False) as saved:
+            prefix = saved["prefix"] if "prefix" in saved.files else None
         if prefix is None:
             episode = reader.read(int(r["episode_index"]))
             prefix = prefix_embeddings(encoder, episode.frames, cfg.progress)
@@ -261,7 +264,6 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
             scales[task],
             cfg.progress.alpha,
         )
-        r.pop("prefix", None)
     encode_seconds = time.perf_counter() - encode_began
 
     moments = DeltaMoments()

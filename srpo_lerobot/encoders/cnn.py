@@ -13,24 +13,25 @@ from srpo_lerobot.encoders.base import Encoder, EncoderConfig
 
 @dataclass
 class FrameCNNConfig(EncoderConfig):
-    # Width of the first conv layer (later layers use 2x).
+    # Channels of the patchify stem (later layers use 2x).
     width: int = 16
     # Size of the per-frame latent.
     latent_dim: int = 64
 
 
 class FrameCNN(nn.Module):
-    """Four stride-2 3x3 convs, a fixed 6x6 spatial map (keeps where things are), a linear latent."""
+    """A 4x4 patchify stem, two stride-2 3x3 convs, a fixed 6x6 map (keeps where things are), a linear latent.
+
+    About 1.4 M multiply-adds per 96x96 frame, so scoring stays in the thousands of frames/s on CPU.
+    """
 
     def __init__(self, width: int = 16, latent_dim: int = 64):
         super().__init__()
         w = width
         self.features = nn.Sequential(
-            nn.Conv2d(3, w, 3, stride=2, padding=1),
+            nn.Conv2d(3, w, 4, stride=4),
             nn.GELU(),
             nn.Conv2d(w, 2 * w, 3, stride=2, padding=1),
-            nn.GELU(),
-            nn.Conv2d(2 * w, 2 * w, 3, stride=2, padding=1),
             nn.GELU(),
             nn.Conv2d(2 * w, 2 * w, 3, stride=2, padding=1),
             nn.GELU(),

@@ -10,6 +10,7 @@ fingerprint of the data it saw; scoring other data warns, a different camera or 
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import logging
 import os
@@ -263,6 +264,9 @@ class WorldModelEncoder(FrameCNNEncoder):
         cfg.width, cfg.latent_dim = saved["width"], saved["latent_dim"]
         encoder = cls(cfg, network)
         encoder.record = record
+        encoder.weights_sha256 = hashlib.sha256(
+            (folder / CHECKPOINT_WEIGHTS).read_bytes()
+        ).hexdigest()[:16]
         if reader is not None:
             shape = list(reader.meta.features[reader.cfg.camera]["shape"])
             if shape != record["image_shape"]:
@@ -286,6 +290,7 @@ class WorldModelEncoder(FrameCNNEncoder):
         return {
             **super().describe(),
             "checkpoint": self.cfg.path,
+            "weights_sha256": self.weights_sha256,
             "fitted_on": self.record["dataset_fingerprint"],
             "fit_seconds": self.record["fit_seconds"],
         }
