@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import draccus
 from tqdm import tqdm
 
+from sim_xarm7.env import XArm7Env
 from sim_xarm7.recording import (
     PAPER_FAILURE_MIX,
     dataset_features,
@@ -79,6 +80,7 @@ class RecordConfig:
         """The fields a resumed recording must share with the stored one."""
         return {
             "task": self.task,
+            "tasks": list(resolve_tasks(self.task)),  # what `all` meant when recording started
             "mix": self.mix,
             "seed": self.seed,
             "image_size": self.image_size,
@@ -100,6 +102,8 @@ def validate(cfg: RecordConfig) -> tuple[tuple[str, ...], dict[str, float]]:
         raise ValueError(f"--num_workers must be >= 0, got {cfg.num_workers}")
     if cfg.dataset.commit_every < 1:
         raise ValueError(f"--dataset.commit_every must be >= 1, got {cfg.dataset.commit_every}")
+    # The env's own checks (image size, fps vs physics step), before any file is written.
+    XArm7Env(tasks[0], image_size=cfg.image_size, fps=cfg.fps, render_mode=None).close()
     if cfg.dataset.root.exists() and not cfg.resume:
         raise FileExistsError(
             f"{cfg.dataset.root} already exists; pass --resume=true to continue recording it, "
@@ -210,9 +214,7 @@ def record_into(
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault(
-        "SVT_LOG", "1"
-    )  # the AV1 encoder prints its whole config per video otherwise
+    os.environ.setdefault("SVT_LOG", "1")  # else the AV1 encoder prints its config per video
     # `--resume` alone reads as --resume=true (draccus wants a value for booleans).
     args = ["--resume=true" if arg == "--resume" else arg for arg in sys.argv[1:]]
     cfg = draccus.parse(RecordConfig, args=args)

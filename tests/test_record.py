@@ -138,6 +138,7 @@ def test_worker_count_does_not_change_the_dataset(recorded, tmp_path):
         ({"mix": {"clean": 0.7, "drop": 0.6}}, "sum to 1"),
         ({"mix": {"clean": 1.2, "drop": -0.2}}, ">= 0"),
         ({"mix": {}}, "empty"),
+        ({"image_size": 8}, "image_size >= 16"),
     ],
 )
 def test_bad_input_is_rejected_with_the_reason(tmp_path, overrides, message):
