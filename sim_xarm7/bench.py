@@ -82,6 +82,7 @@ def measure_speed(
             "platform": platform.platform(),
             "mujoco": mujoco.__version__,
             "gl": os.environ.get("MUJOCO_GL", ""),
+            "load_average_1min": os.getloadavg()[0],  # other processes sharing the cores
         },
     }
 

@@ -56,9 +56,10 @@ def test_same_seed_same_layout_and_trajectory():
 
 def test_select_card_instruction_names_a_card_and_varies():
     env = XArm7Env("select_card", render_mode=None)
-    descriptions = {
-        env.reset(seed=seed)[0] is not None and env.task_description for seed in range(12)
-    }
+    descriptions = set()
+    for seed in range(12):
+        env.reset(seed=seed)
+        descriptions.add(env.task_description)
     assert len(descriptions) >= 3
     assert all(d.startswith("pick up the ") for d in descriptions)
 
@@ -92,3 +93,13 @@ def test_bad_input_is_rejected_with_a_clear_error():
         env.step(np.zeros(7))
     with pytest.raises(ValueError, match="8 finite numbers"):
         env.step(np.full(8, np.nan))
+
+
+@pytest.mark.parametrize("name", CORE_TASKS)
+def test_environment_state_starts_with_the_target_pose(name):
+    env = XArm7Env(name, render_mode=None)
+    obs, _ = env.reset(seed=5)
+    target = env.task.target
+    np.testing.assert_allclose(obs["environment_state"][:7], target.pose, atol=1e-6)
+    used = env.task.object_state().size
+    assert np.all(obs["environment_state"][used:] == 0.0)  # zero padding up to ENV_STATE_DIM
