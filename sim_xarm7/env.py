@@ -48,7 +48,7 @@ class XArm7Env(gym.Env):
         if image_size < 16 or fps <= 0:
             raise ValueError(f"need image_size >= 16 and fps > 0, got {image_size=} {fps=}")
         self.task: Task = TASKS[task](swap_targets=swap_targets)
-        if swap_targets and not getattr(self.task, "supports_swap", False):
+        if swap_targets and not self.task.supports_swap:
             raise ValueError(f"task {task!r} has no targets to swap; drop swap_targets")
         self.model = load_model(self.task.scene_xml())
         self.data = mujoco.MjData(self.model)

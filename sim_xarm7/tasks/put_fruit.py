@@ -147,9 +147,10 @@ class PutFruit(Task):
             self.target.place(np.append(partner_xy, FRUITS[self.target_fruit].rest_height))
             partner.place(np.append(target_xy, FRUITS[self._swap_partner].rest_height))
 
-    def grasp_point(self) -> np.ndarray:
-        """TCP position that grasps the target where it is now."""
-        return self.target.position - np.array([0.0, 0.0, GRASP_BELOW_CENTRE])
+    def grasp_point(self, fruit: str | None = None) -> np.ndarray:
+        """TCP position that grasps `fruit` (default: the target) where it is now."""
+        body = self.target if fruit is None else self.fruits[fruit]
+        return body.position - np.array([0.0, 0.0, GRASP_BELOW_CENTRE])
 
     def place_point(self, fruit: str) -> np.ndarray:
         """TCP position that sets `fruit` down resting in the middle of the plate."""
@@ -196,19 +197,18 @@ class PutFruit(Task):
         return np.concatenate([self.fruits[n].pose for n in self.fruit_names] + [self.plate.pose])
 
     def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> PickPlaceExpert:
-        wrong = self.fruits[str(rng.choice(self.fruit_names[1:]))]
-        wrong_name = next(n for n, f in self.fruits.items() if f is wrong)
-        wrong_target = PickTarget(
-            grasp=lambda: wrong.position - np.array([0.0, 0.0, GRASP_BELOW_CENTRE]), yaw=lambda: 0.0
-        )
-        fruit = wrong_name if mode == "wrong_object" else self.target_fruit
+        def pick(fruit: str) -> PickTarget:
+            return PickTarget(grasp=lambda: self.grasp_point(fruit), yaw=lambda: 0.0)
+
+        wrong = str(rng.choice(self.fruit_names[1:]))
+        carried = wrong if mode == "wrong_object" else self.target_fruit
         return PickPlaceExpert(
             env,
             mode,
             rng,
-            target=PickTarget(grasp=self.grasp_point, yaw=lambda: 0.0),
-            place=lambda: self.place_point(fruit),
-            wrong_target=wrong_target,
+            target=pick(self.target_fruit),
+            place=lambda: self.place_point(carried),
+            wrong_target=pick(wrong),
         )
 
 
