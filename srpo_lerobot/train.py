@@ -202,8 +202,13 @@ def train(cfg: SRPOTrainConfig) -> Path:
     from accelerate.utils import DistributedDataParallelKwargs
 
     cfg.validate()
+    # As lerobot-train: `--policy.use_amp` picks torch.autocast's default dtype for the device.
+    autocast_dtype = torch.get_autocast_dtype(torch.device(cfg.policy.device).type)
     accelerator = Accelerator(
         step_scheduler_with_optimizer=False,
+        mixed_precision={torch.bfloat16: "bf16", torch.float16: "fp16"}[autocast_dtype]
+        if cfg.policy.use_amp
+        else None,
         kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)],
         cpu=cfg.policy.device == "cpu",
     )

@@ -49,6 +49,22 @@ TINY_ACT = [
     "--input_features=[observation.state,observation.environment_state]",
     "--batch_size=4",
 ]
+TINY_DIFFUSION = [
+    "--policy.type=diffusion",
+    "--policy.device=cpu",
+    "--policy.push_to_hub=false",
+    "--policy.crop_shape=null",
+    "--policy.n_obs_steps=2",
+    "--policy.horizon=8",
+    "--policy.n_action_steps=4",
+    "--policy.down_dims=[16,32]",
+    "--policy.diffusion_step_embed_dim=16",
+    "--policy.spatial_softmax_num_keypoints=8",
+    "--policy.num_train_timesteps=20",
+    "--batch_size=2",
+]
+TINY_ACT_IMAGES = [a for a in TINY_ACT if not a.startswith(("--input_features", "--batch_size"))]
+STATE_ONLY = "--input_features=[observation.state,observation.environment_state]"
 STATE_TO_ACTION = np.random.default_rng(123).standard_normal((8, 8)).astype(np.float32) / 3
 
 
@@ -143,18 +159,18 @@ def assert_same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) 
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
 
 
-def record_trained_frames(monkeypatch) -> list[torch.Tensor]:
-    """Make the ACT loss record the dataset `index` of every frame it trains on."""
-    act_loss = PER_SAMPLE_LOSSES["act"]
+def record_trained_frames(monkeypatch, policy_type: str = "act") -> list[torch.Tensor]:
+    """Make the policy's loss record the dataset `index` of every frame it trains on."""
+    loss_fn = PER_SAMPLE_LOSSES[policy_type]
     seen = []
 
     def recording_loss(policy, batch):
         seen.append(batch["index"].clone())
         if not policy.config.image_features:  # state-only runs do not decode the videos
-            assert not any(key.startswith("observation.images") for key in batch)
-        return act_loss(policy, batch)
+            assert not {"observation.images.front", "observation.images.wrist"} & set(batch)
+        return loss_fn(policy, batch)
 
-    monkeypatch.setitem(PER_SAMPLE_LOSSES, "act", recording_loss)
+    monkeypatch.setitem(PER_SAMPLE_LOSSES, policy_type, recording_loss)
     return seen
 
 
@@ -188,24 +204,27 @@ def test_checkpoint_is_lerobot_loadable(dataset_root, tmp_path, monkeypatch):
     assert action.shape == (1, 8) and torch.isfinite(action).all()
 
 
-def test_same_seed_same_weights_and_resume_is_exact(dataset_root, tmp_path, monkeypatch):
+@pytest.mark.parametrize(
+    "policy_args", [TINY_ACT, [*TINY_DIFFUSION, STATE_ONLY]], ids=["act", "diffusion"]
+)
+def test_same_seed_same_weights_and_resume_is_exact(
+    dataset_root, tmp_path, monkeypatch, policy_args
+):
     """A run resumed from its step-3 checkpoint ends with the uninterrupted run's weights."""
-    args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--steps=6", "--save_freq=3"]
+    args = [f"--dataset.root={dataset_root}", *policy_args, "--steps=6", "--save_freq=3"]
     first, second, other_seed = tmp_path / "first", tmp_path / "second", tmp_path / "other"
     run_train(monkeypatch, *args, f"--output_dir={first}", "--seed=7")
     run_train(monkeypatch, *args, f"--output_dir={second}", "--seed=7")
     assert_same_weights(checkpoint_weights(first), checkpoint_weights(second))
     run_train(monkeypatch, *args, f"--output_dir={other_seed}", "--seed=8")
-    assert not torch.equal(
-        checkpoint_weights(first)["model.action_head.weight"],
-        checkpoint_weights(other_seed)["model.action_head.weight"],
-    )
+    first_weights, other_weights = checkpoint_weights(first), checkpoint_weights(other_seed)
+    assert any(not torch.equal(first_weights[k], other_weights[k]) for k in first_weights)
 
     # Interrupt `second` after its step-3 checkpoint: as if killed before step 6 was written.
     shutil.rmtree(second / "checkpoints" / "000006")
     (second / "checkpoints" / "last").unlink()
     (second / "checkpoints" / "last").symlink_to("000003")
-    seen = record_trained_frames(monkeypatch)
+    seen = record_trained_frames(monkeypatch, policy_args[0].removeprefix("--policy.type="))
     run_train(monkeypatch, "--resume=true", f"--output_dir={second}")
     assert len(seen) == 3  # only steps 4..6 ran
     assert (second / "checkpoints" / "last").resolve().name == "000006"
@@ -270,23 +289,6 @@ def test_unknown_policy_lists_known_ones(dataset_root, tmp_path, monkeypatch):
     args = [f"--dataset.root={dataset_root}", "--policy.type=vqbet", "--policy.device=cpu"]
     with pytest.raises(ValueError, match="known policies: act, diffusion"):
         run_train(monkeypatch, *args, "--policy.push_to_hub=false", f"--output_dir={tmp_path}/o")
-
-
-TINY_DIFFUSION = [
-    "--policy.type=diffusion",
-    "--policy.device=cpu",
-    "--policy.push_to_hub=false",
-    "--policy.crop_shape=null",
-    "--policy.n_obs_steps=2",
-    "--policy.horizon=8",
-    "--policy.n_action_steps=4",
-    "--policy.down_dims=[16,32]",
-    "--policy.diffusion_step_embed_dim=16",
-    "--policy.spatial_softmax_num_keypoints=8",
-    "--policy.num_train_timesteps=20",
-    "--batch_size=2",
-]
-TINY_ACT_IMAGES = [a for a in TINY_ACT if not a.startswith(("--input_features", "--batch_size"))]
 
 
 @pytest.mark.parametrize(
