@@ -65,7 +65,7 @@ class FoldTowel(Task):
     name = "fold_towel"
     stages = ("reached", "grasped", "lifted", "over_corner", "placed")
     supported_modes = SUCCESS_MODES + FAILURE_MODES
-    episode_seconds = 20.0
+    episode_seconds = 15.0
     config = FoldTowelConfig()
 
     def scene_xml(self) -> str:
@@ -102,14 +102,21 @@ class FoldTowel(Task):
         """(GRID**2, 3) world positions of the towel vertices."""
         return self.data.flexvert_xpos[self._vertices].copy()
 
-    def _place_towel(self, centre: np.ndarray, yaw: float) -> None:
-        canonical_centre = self._rest.mean(axis=0)
-        c, s = np.cos(yaw), np.sin(yaw)
-        rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        goal = np.append(centre, canonical_centre[2]) + (self._rest - canonical_centre) @ rotation.T
-        displacement = goal - self._rest
+    def set_vertices(self, positions: np.ndarray) -> None:
+        """Teleport the towel vertices to `positions` (GRID**2, 3), at rest."""
+        displacement = np.asarray(positions) - self._rest
         self.data.qpos[self._slide_qpos] = np.einsum("vja,va->vj", self._slide_axes, displacement)
         self.data.qvel[self._slide_qvel] = 0.0
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_flex(self.model, self.data)
+
+    def _place_towel(self, centre: np.ndarray, yaw: float) -> None:
+        """The canonical towel turned by `yaw` about its centre, moved to `centre` (xy)."""
+        offsets = self._rest - self._rest.mean(axis=0)
+        turned = (offsets[:, 0] + 1j * offsets[:, 1]) * np.exp(1j * yaw)
+        self.set_vertices(
+            np.column_stack([centre[0] + turned.real, centre[1] + turned.imag, self._rest[:, 2]])
+        )
 
     def reset(self, rng: np.random.Generator) -> None:
         cfg = self.config
@@ -117,8 +124,6 @@ class FoldTowel(Task):
         self._place_towel(centre, CANONICAL_YAW + rng.uniform(-cfg.yaw_jitter, cfg.yaw_jitter))
         self.data.eq_active[self._pinch] = 0
         self._closing = False
-        mujoco.mj_kinematics(self.model, self.data)
-        mujoco.mj_flex(self.model, self.data)
         side = str(rng.choice(["left", "right"]))
         other = "right" if side == "left" else "left"
         self.moved_corner, self.target_corner = (
@@ -235,8 +240,10 @@ class FoldTowel(Task):
             ) / cfg.lift_height
         if stage == 3:
             return 1.0 - self._corner_gap(v) / self._carry0
-        if stage == 4:
-            return 1.0 - (v[self.moved_corner, 2] - cfg.placed_height) / cfg.lower_span
+        if stage == 4:  # lowering is the first half of this stage, letting go the second
+            return 0.5 * min(
+                1.0, 1.0 - (v[self.moved_corner, 2] - cfg.placed_height) / cfg.lower_span
+            )
         return 0.0
 
     def object_state(self) -> np.ndarray:

@@ -65,7 +65,7 @@ class WipeBoard(Task):
     name = "wipe_board"
     stages = ("reached", "grasped", "wiping", "clean")
     supported_modes = SUCCESS_MODES + FAILURE_MODES
-    episode_seconds = 20.0
+    episode_seconds = 15.0
     config = WipeBoardConfig()
 
     def scene_xml(self) -> str:
@@ -132,7 +132,7 @@ class WipeBoard(Task):
         mujoco.mj_kinematics(self.model, self.data)
         self._reach0 = max(float(np.linalg.norm(self.tcp_position() - self.grasp_point())), 1e-6)
         self._carry0 = max(
-            float(np.linalg.norm(self.eraser.position[:2] - self.dirt_centre()[:2])), 1e-6
+            float(np.linalg.norm(self._pad_bottom_centre() - self.dirt_centre())), 1e-6
         )
 
     def _show_marks(self) -> None:
@@ -165,6 +165,10 @@ class WipeBoard(Task):
             self.data.geom_xpos[self._pad_geom][2] - self.model.geom_size[self._pad_geom][2]
         )
 
+    def _pad_bottom_centre(self) -> np.ndarray:
+        """Centre of the pad's underside (world)."""
+        return np.append(self.data.geom_xpos[self._pad_geom][:2], self.pad_bottom())
+
     def grasp_point(self) -> np.ndarray:
         return self.data.site_xpos[self._grasp_site].copy()
 
@@ -185,17 +189,21 @@ class WipeBoard(Task):
                 total += force[0]
         return total
 
-    def before_step(self, step: int) -> None:
-        """Erase the dirt the pressed pad covers now."""
-        if self.pad_press_force() < self.config.press_force:
-            return
+    def marks_under_pad(self) -> np.ndarray:
+        """(rows, cols) mask of the marks whose centre lies within the pad's footprint."""
         pad_pos = self.data.geom_xpos[self._pad_geom]
         pad_rot = self.data.geom_xmat[self._pad_geom].reshape(3, 3)
-        half = self.pad_half_size()[:2]
-        marks = self.data.geom_xpos[self.mark_grid]
-        local = (marks - pad_pos) @ pad_rot
-        covered = np.all(np.abs(local[..., :2]) <= half, axis=-1)
-        newly = covered & self.dirt & ~self.erased
+        local = (self.data.geom_xpos[self.mark_grid] - pad_pos) @ pad_rot
+        return np.all(np.abs(local[..., :2]) <= self.pad_half_size()[:2], axis=-1)
+
+    def is_pressed(self) -> bool:
+        return self.pad_press_force() >= self.config.press_force
+
+    def before_step(self, step: int) -> None:
+        """Erase the dirt the pressed pad covers now."""
+        if not self.is_pressed():
+            return
+        newly = self.marks_under_pad() & self.dirt & ~self.erased
         if np.any(newly):
             self.erased |= newly
             self._show_marks()
@@ -210,7 +218,8 @@ class WipeBoard(Task):
         if self.clean_fraction() >= cfg.clean_fraction:
             return 4
         grasped = self.is_grasped(self.eraser.body_id)
-        if grasped and (self.clean_fraction() > 0 or self.pad_press_force() >= cfg.press_force):
+        on_dirt = self.is_pressed() and np.any(self.marks_under_pad() & self.dirt)
+        if grasped and (on_dirt or self.clean_fraction() > 0):
             return 3
         if grasped:
             return 2
@@ -222,10 +231,9 @@ class WipeBoard(Task):
         stage = self.stage()
         if stage == 0:
             return 1.0 - np.linalg.norm(self.tcp_position() - self.grasp_point()) / self._reach0
-        if stage == 2:
+        if stage == 2:  # carrying: the pad's way to the dirt, in 3D (hovering above is not there)
             return (
-                1.0
-                - np.linalg.norm(self.eraser.position[:2] - self.dirt_centre()[:2]) / self._carry0
+                1.0 - np.linalg.norm(self._pad_bottom_centre() - self.dirt_centre()) / self._carry0
             )
         if stage == 3:
             return self.clean_fraction() / self.config.clean_fraction
