@@ -34,22 +34,29 @@ class SimBenchConfig:
 def measure_speed(
     task: str = "put_apple", image_size: int = 96, fps: int = 10, steps: int = 100, seed: int = 0
 ) -> dict:
-    """Time one env on this process: physics alone, each camera alone, and full control steps."""
+    """Time one env on this process: physics, each camera, and full control steps.
+
+    Rates are per wall-clock second and, because the cores are shared, also per CPU second of
+    this process (all its threads, so llvmpipe's render threads count): the latter is what the
+    same work costs on an otherwise idle core.
+    """
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     env = XArm7Env(task, image_size=image_size, fps=fps)
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=seed)
     expert = make_expert(env, "clean", rng)
-    step_seconds, expert_seconds, episodes = 0.0, 0.0, 1
+    step_wall = step_cpu = expert_wall = 0.0
+    episodes = 1
     render = dict.fromkeys(CAMERAS, 0.0)
     for _ in range(steps):
         start = time.perf_counter()
         action = expert.act(obs)
-        expert_seconds += time.perf_counter() - start
-        start = time.perf_counter()
+        expert_wall += time.perf_counter() - start
+        start, start_cpu = time.perf_counter(), time.process_time()
         obs, _, terminated, truncated, _ = env.step(action)
-        step_seconds += time.perf_counter() - start
+        step_wall += time.perf_counter() - start
+        step_cpu += time.process_time() - start_cpu
         for camera in CAMERAS:  # each camera once more on its own, for per-camera fps
             start = time.perf_counter()
             env.render_camera(camera)
@@ -58,12 +65,7 @@ def measure_speed(
             obs, _ = env.reset(seed=seed + episodes)
             expert = make_expert(env, "clean", rng)
             episodes += 1
-    physics_steps = steps * env.n_substeps
-    start = time.perf_counter()
-    mujoco.mj_step(env.model, env.data, nstep=physics_steps)
-    physics_only = time.perf_counter() - start
     env.close()
-    control_steps_per_s = steps / step_seconds
     return {
         "task": task,
         "image_size": image_size,
@@ -71,11 +73,13 @@ def measure_speed(
         "control_steps": steps,
         "physics_timestep_s": env.model.opt.timestep,
         "substeps_per_control_step": env.n_substeps,
-        "physics_steps_per_s": physics_steps / physics_only,
+        "physics_steps_per_s": steps * env.n_substeps / env.physics_seconds,
         "render_fps": {camera: steps / seconds for camera, seconds in render.items()},
-        "control_steps_per_s": control_steps_per_s,
-        "realtime_factor": control_steps_per_s / fps,
-        "expert_act_ms": 1000 * expert_seconds / steps,
+        "control_steps_per_s": steps / step_wall,
+        "realtime_factor": steps / step_wall / fps,
+        "control_steps_per_cpu_s": steps / step_cpu,
+        "realtime_factor_per_cpu_s": steps / step_cpu / fps,
+        "expert_act_ms": 1000 * expert_wall / steps,
         "seed": seed,
         "machine": {
             "cpu_count": os.cpu_count(),
