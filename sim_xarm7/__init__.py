@@ -6,9 +6,10 @@ Importing the package registers one gymnasium id per task in `sim_xarm7.tasks.TA
 
 import gymnasium as gym
 
-from sim_xarm7.tasks import TASKS
+from sim_xarm7.tasks import ENV_STATE_DIM, TASKS
 
 DEFAULT_FPS = 10
+__all__ = ["DEFAULT_FPS", "ENV_STATE_DIM", "TASKS"]
 
 for _task in TASKS.values():
     if _task.gym_id() not in gym.registry:
