@@ -160,7 +160,12 @@ class CheckpointedDataset:
         self._pending_labels[self.num_episodes] = labels
 
     def commit(self, reopen: bool = True) -> None:
-        """Make every saved episode durable and readable; `reopen=False` ends the recording."""
+        """Make every saved episode durable and readable; `reopen=False` ends the recording.
+
+        Safe to call again after an interruption inside a commit: every step is idempotent.
+        """
+        if self._dataset.has_pending_frames():  # an episode cut short by an interruption
+            self._dataset.clear_episode_buffer()
         self._dataset.finalize()
         previous_files = set(self._state["files"])
         new_episode_files = [
@@ -195,6 +200,8 @@ class CheckpointedDataset:
             raise RuntimeError(f"{path} holds episodes {missing} that have no labels to commit")
         for name in self._pending_labels[episode_indices[0]]:
             values = [self._pending_labels[i][name] for i in episode_indices]
+            if name in table.column_names:  # labelled by a commit that was interrupted
+                table = table.drop_columns([name])
             table = table.append_column(name, pa.array(values))
         sink = pa.BufferOutputStream()
         pq.write_table(table, sink, compression="snappy")
