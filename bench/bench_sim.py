@@ -40,7 +40,7 @@ class BenchSimConfig:
     # Control steps timed per task for physics / render speed.
     speed_steps: int = 100
     # Episodes recorded (all tasks, round-robin) for the recording throughput.
-    record_episodes: int = 10
+    record_episodes: int = 20
     num_workers: int = 2
     # Expert episodes per (task, mode) for the success rates.
     expert_episodes: int = 4
