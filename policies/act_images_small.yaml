@@ -2,7 +2,6 @@
 # srpo-train --config_path=policies/act_images_small.yaml --dataset.root=DIR --output_dir=OUT --seed=S
 policy:
   type: act
-  push_to_hub: false
   pretrained_backbone_weights: null  # ImageNet weights would be a download
   vision_backbone: resnet18
   chunk_size: 10

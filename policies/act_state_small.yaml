@@ -3,7 +3,6 @@
 policy:
   type: act
   device: cpu
-  push_to_hub: false
   chunk_size: 10
   n_action_steps: 10
   dim_model: 128

@@ -2,7 +2,6 @@
 # srpo-train --config_path=policies/diffusion_images_small.yaml --dataset.root=DIR --output_dir=OUT --seed=S
 policy:
   type: diffusion
-  push_to_hub: false
   pretrained_backbone_weights: null  # ImageNet weights would be a download
   use_group_norm: true  # batch norm is meant for pretrained statistics
   vision_backbone: resnet18

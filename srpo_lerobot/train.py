@@ -42,7 +42,12 @@ from lerobot.datasets.factory import make_dataset
 from lerobot.optim.factory import make_optimizer_and_scheduler
 from lerobot.policies import make_policy, make_pre_post_processors
 from lerobot.scripts.lerobot_train import _dataloader_worker_kwargs
-from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
+from lerobot.utils.constants import (
+    CHECKPOINTS_DIR,
+    LAST_CHECKPOINT_LINK,
+    OBS_PREFIX,
+    PRETRAINED_MODEL_DIR,
+)
 from lerobot.utils.feature_utils import dataset_to_policy_features
 from lerobot.utils.random_utils import set_seed
 from lerobot.utils.utils import cycle, init_logging
@@ -70,6 +75,8 @@ class LocalDatasetConfig(DatasetConfig):
 
 @dataclass
 class SRPOTrainConfig(TrainPipelineConfig):
+    """lerobot-train's config plus the sample weighting and what it reads."""
+
     dataset: LocalDatasetConfig = field(default_factory=LocalDatasetConfig)
     # Sample weighting, one of srpo_lerobot.weighting.WEIGHTINGS: awr, bc, filtered_bc, rabc.
     weighting: str = "awr"
@@ -84,10 +91,38 @@ class SRPOTrainConfig(TrainPipelineConfig):
     save_freq: int = 1000
     env_eval_freq: int = 0
 
+    def unsupported_options(self) -> dict[str, str]:
+        """lerobot-train options srpo-train does not implement, each with what to use instead."""
+        options = {
+            "--sample_weighting": (self.sample_weighting is not None, "use --weighting"),
+            "--env": (self.env is not None, "evaluate checkpoints with srpo-eval"),
+            "--peft": (self.peft is not None, "train the full policy"),
+            "--dataset.streaming": (self.dataset.streaming, "use a local dataset"),
+            "--dataset.eval_split / --eval_steps": (
+                self.dataset.eval_split > 0 or self.eval_steps > 0,
+                "evaluate checkpoints with srpo-eval",
+            ),
+            "--wandb.enable": (self.wandb.enable, "read the log / progress bar"),
+            "--save_checkpoint_to_hub / --policy.push_to_hub": (
+                self.save_checkpoint_to_hub
+                or (self.policy is not None and self.policy.push_to_hub and self.policy.repo_id),
+                "upload OUT/checkpoints/last/pretrained_model yourself",
+            ),
+        }
+        return {name: hint for name, (is_set, hint) in options.items() if is_set}
+
     def validate(self) -> None:
         get_weighting(self.weighting)
         if self.seed is None:
             raise ValueError("--seed is required: runs must be reproducible")
+        unsupported = self.unsupported_options()
+        if unsupported:
+            raise ValueError(
+                "srpo-train does not support "
+                + "; ".join(f"{name} ({hint})" for name, hint in unsupported.items())
+            )
+        if self.policy is not None:
+            self.policy.push_to_hub = False  # nothing is uploaded (LeRobot's default is True)
         super().validate()
         if self.dataset.root is None:
             raise ValueError("--dataset.root is required: the folder of a LeRobotDataset (v3)")
@@ -126,7 +161,11 @@ def select_input_features(cfg: SRPOTrainConfig, meta: LeRobotDatasetMetadata) ->
     """Restrict the policy's inputs to `cfg.input_features` (e.g. state only for fast CPU runs)."""
     if cfg.input_features is None:
         return
-    features = dataset_to_policy_features(meta.features)
+    features = {
+        key: feature
+        for key, feature in dataset_to_policy_features(meta.features).items()
+        if key.startswith(OBS_PREFIX)
+    }
     unknown = sorted(set(cfg.input_features) - set(features))
     if unknown:
         raise ValueError(

@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from lerobot.configs.parser import load_plugin
 from lerobot.datasets import LeRobotDataset
 from lerobot.policies import make_pre_post_processors
 from lerobot.policies.act.modeling_act import ACTPolicy
@@ -36,7 +37,6 @@ SUCCESS = (True, False, True, False)
 TINY_ACT = [
     "--policy.type=act",
     "--policy.device=cpu",
-    "--policy.push_to_hub=false",
     "--policy.chunk_size=4",
     "--policy.n_action_steps=4",
     "--policy.dim_model=32",
@@ -52,7 +52,6 @@ TINY_ACT = [
 TINY_DIFFUSION = [
     "--policy.type=diffusion",
     "--policy.device=cpu",
-    "--policy.push_to_hub=false",
     "--policy.crop_shape=null",
     "--policy.n_obs_steps=2",
     "--policy.horizon=8",
@@ -285,10 +284,16 @@ def test_missing_dataset_is_a_clear_error(tmp_path, monkeypatch):
         run_train(monkeypatch, *args)
 
 
+def test_lerobot_options_srpo_train_does_not_implement_are_refused(tmp_path, monkeypatch):
+    args = [f"--dataset.root={tmp_path}", *TINY_ACT, "--sample_weighting.type=rabc"]
+    with pytest.raises(ValueError, match=r"--sample_weighting \(use --weighting\)"):
+        run_train(monkeypatch, *args, f"--output_dir={tmp_path}/o")
+
+
 def test_unknown_policy_lists_known_ones(dataset_root, tmp_path, monkeypatch):
     args = [f"--dataset.root={dataset_root}", "--policy.type=vqbet", "--policy.device=cpu"]
     with pytest.raises(ValueError, match="known policies: act, diffusion"):
-        run_train(monkeypatch, *args, "--policy.push_to_hub=false", f"--output_dir={tmp_path}/o")
+        run_train(monkeypatch, *args, f"--output_dir={tmp_path}/o")
 
 
 @pytest.mark.parametrize(
@@ -343,12 +348,13 @@ def test_accelerate_two_processes_write_the_single_process_checkpoint_format(
 
 @pytest.mark.parametrize("recipe", sorted((REPO / "policies").glob("*.yaml")), ids=lambda p: p.stem)
 def test_policy_recipes_parse_into_trainable_configs(recipe, dataset_root, tmp_path, monkeypatch):
+    load_plugin("srpo_lerobot.policies")  # as srpo-train's main does, for the project's policies
     args = [f"--dataset.root={dataset_root}", f"--output_dir={tmp_path / 'o'}", "--seed=0"]
     monkeypatch.setattr(sys, "argv", ["srpo-train", *args])
     cfg = train_module.SRPOTrainConfig.from_pretrained(recipe, cli_args=args)
     cfg.validate()
     assert cfg.policy.type in PER_SAMPLE_LOSSES and cfg.weighting == "awr"
-    assert cfg.policy.pretrained_backbone_weights is None
+    assert getattr(cfg.policy, "pretrained_backbone_weights", None) is None
 
 
 def test_state_recipe_runs(dataset_root, tmp_path, monkeypatch):
