@@ -102,9 +102,11 @@ def test_failure_modes_end_unsuccessful(envs, name, mode):
 
 
 def test_wipe_wrong_area_leaves_the_dirt(envs):
-    run_episode(envs["wipe_board"], "wrong_object", seed=2)
-    task = envs["wipe_board"].unwrapped.task
-    assert task.clean_fraction() < 0.5  # it wiped the other half of the board
+    for seed in (2, 3):
+        r = run_episode(envs["wipe_board"], "wrong_object", seed)
+        task = envs["wipe_board"].unwrapped.task
+        assert task.clean_fraction() == 0.0  # it wiped the mirror-image area at the other end
+        assert max(r["stage"]) == task.stages.index("grasped") + 1  # held, never on the dirt
 
 
 def test_fold_wrong_corner_moves_the_corner_that_should_stay(envs):
@@ -117,7 +119,7 @@ def test_fold_wrong_corner_moves_the_corner_that_should_stay(envs):
 
 
 def test_eraser_erases_only_when_pressed_and_only_under_its_pad():
-    env = gym.make("sim_xarm7/WipeBoard-v0", render_mode="rgb_array", image_size=64).unwrapped
+    env = gym.make("sim_xarm7/WipeBoard-v0", render_mode="rgb_array", image_size=128).unwrapped
     env.reset(seed=5)
     task = env.task
     hold = np.append(env.home_qpos, 0.0)
@@ -129,9 +131,11 @@ def test_eraser_erases_only_when_pressed_and_only_under_its_pad():
         return env.render()
 
     dirty_view = view_with_eraser_aside()
-    centre = task.dirt_centre()
+    corner_mark = task.board_to_world(
+        task.mark_local_xy()[task.dirt][0]
+    )  # pad over part of the dirt
     task.eraser.place(
-        np.append(centre[:2], task.board_top() + task.pad_half_size()[2]), yaw=task.board_yaw
+        np.append(corner_mark, task.board_top() + task.pad_half_size()[2]), yaw=task.board_yaw
     )
     for _ in range(5):  # resting on the dirt under its own weight: nothing is erased
         env.step(hold)
@@ -148,8 +152,8 @@ def test_eraser_erases_only_when_pressed_and_only_under_its_pad():
     wiped_view = view_with_eraser_aside()
     alpha = env.model.geom_rgba[task.mark_grid, 3]
     assert np.all(alpha[under_pad] == 0) and np.all(alpha[task.dirt & ~under_pad] > 0)
-    ink_to_board = (dirty_view.mean(axis=-1) < 100) & (wiped_view.mean(axis=-1) > 200)
-    assert np.count_nonzero(ink_to_board) > 0  # the camera sees the board where the ink was
+    brightened = wiped_view.mean(axis=-1) - dirty_view.mean(axis=-1) > 60  # dark ink -> white board
+    assert np.count_nonzero(brightened) >= np.count_nonzero(under_pad)  # a pixel or more per mark
     env.close()
 
 

@@ -1,7 +1,9 @@
 """`wipe_board`: pick up the eraser and wipe the marks off the whiteboard.
 
 The board (assets/wipe_board.xml) carries a 5 x 8 grid of visual-only mark geoms; each episode
-draws a rectangle of dirt in one half of the board by making those marks opaque. A mark is
+draws a rectangle of dirt at one end of the board by making those marks opaque (the two central
+columns stay clean, so the mirror-image area at the other end, which the `wrong_object` expert
+wipes, is at least two columns away from the dirt). A mark is
 erased (alpha 0) once the eraser pad covers it while pressed onto the board: a pad-board normal
 force above `press_force`, well above the eraser's own weight, so an eraser merely lying on the
 board erases nothing. Success: at least `clean_fraction` of the dirt is gone.
@@ -51,8 +53,9 @@ class WipeBoardConfig:
     eraser_offset: tuple[float, float] = (-0.06, 0.06)  # along the board's x, beside it
     eraser_side_distance: float = 0.21  # eraser centre from the board centre, across the board
     eraser_yaw: float = 0.3  # +- relative to the board
-    dirt_columns: tuple[int, ...] = (3, 4)  # width of the dirt rectangle, within one half
+    dirt_columns: tuple[int, ...] = (2, 3)  # width of the dirt rectangle
     dirt_rows: tuple[int, ...] = (2, 3, 4)
+    dirt_end_columns: int = 3  # the dirt lies within this many columns from either end
     press_force: float = 2.0  # N, pad on board; the eraser weighs 0.7 N, its spring preload 1.2 N
     clean_fraction: float = 0.9  # share of the dirt that must be gone
     reached_distance: float = 0.03  # TCP within this of the eraser grasp point
@@ -119,9 +122,10 @@ class WipeBoard(Task):
         )
 
         rows, cols = self.mark_grid.shape
-        half = cols // 2
         width, height = int(rng.choice(cfg.dirt_columns)), int(rng.choice(cfg.dirt_rows))
-        col0 = int(rng.integers(0, half - width + 1)) + (half if rng.random() < 0.5 else 0)
+        col0 = int(rng.integers(0, cfg.dirt_end_columns - width + 1))
+        if rng.random() < 0.5:  # the far end instead
+            col0 = cols - width - col0
         row0 = int(rng.integers(0, rows - height + 1))
         self.dirt = np.zeros(self.mark_grid.shape, dtype=bool)
         self.dirt[row0 : row0 + height, col0 : col0 + width] = True
