@@ -31,7 +31,7 @@
         rgba="0.5 0.5 0.55 1"/>
       <geom name="whiteboard_frame_far" size="0.165 0.005 0.007" pos="0 0.115 0.002"
         rgba="0.5 0.5 0.55 1"/>
-      <!-- 5 rows (along the board's y) by 8 columns (along x) of marks, centred, on the top face. -->
+      <!-- 5 rows (along the board's y) by 8 columns (along x) of marks on the top face. -->
       <replicate count="5" offset="0 0.035 0" sep="_r">
         <replicate count="8" offset="0.035 0 0" sep="_c">
           <geom name="mark" class="whiteboard_mark" pos="-0.1225 -0.07 0.0055"/>

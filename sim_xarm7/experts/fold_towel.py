@@ -1,9 +1,9 @@
 """Scripted expert for `fold_towel`: pinch a side corner, swing it over the fold line, lay it down.
 
-Built on the generic pick expert (approach, descend, close, stalls); what differs is the carry:
-the corner travels on a half circle around the fold line (slightly inside the cloth's own radius
-so the cloth never pulls taut), which a straight lift-and-carry would not do without dragging the
-whole towel. The gripper closes along the diagonal, so a miss shifted outward along it closes on
+Built on the generic pick expert (approach, descend, close, misses, stalls); what differs is the
+carry: the corner travels on a half circle around the fold line (slightly inside the cloth's own
+radius so the cloth never pulls taut), which a straight lift-and-carry would not do without
+dragging the whole towel. The gripper closes along the diagonal, so a miss shifted outward along it closes on
 air beside the corner.
 """
 
@@ -14,13 +14,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sim_xarm7.experts.pick_place import (
-    PickPlaceConfig,
-    PickPlaceExpert,
-    PickTarget,
-    Point,
-    shifted,
-)
+from sim_xarm7.experts.grasp_phase import GraspPhaseExpert
+from sim_xarm7.experts.pick_place import PickPlaceConfig, PickTarget, Point, shifted
 from sim_xarm7.experts.waypoints import FOREVER, Segment
 
 if TYPE_CHECKING:
@@ -44,7 +39,7 @@ class FoldTowelExpertConfig(PickPlaceConfig):
     drop_fraction: float = 0.5  # where along the arc the corner is let go (drop mode)
 
 
-class FoldTowelExpert(PickPlaceExpert):
+class FoldTowelExpert(GraspPhaseExpert):
     """One plan per expert mode for `FoldTowel`; reads the towel's corners from the task."""
 
     def __init__(
@@ -113,22 +108,8 @@ class FoldTowelExpert(PickPlaceExpert):
         cfg = self.cfg
         if mode == "stall":
             return self._stall_plan(target)
-        speed = cfg.timeout_slowdown if mode == "timeout" else 1.0
-        plan: list[Segment] = []
-        if mode in ("regrasp", "grasp_miss"):
-            offset = self._miss_offset(target)
-            plan += self._grasp(target, offset)
-            if mode == "regrasp":
-                retry = shifted(target.grasp, cfg.approach_height, offset)
-                plan += [
-                    Segment(retry, 1.0, speed=cfg.slow_speed, name="lift"),
-                    Segment(retry, 0.0, min_steps=1, hold_steps=cfg.open_steps, name="open"),
-                    *self._grasp(target),
-                ]
-        else:
-            plan += self._grasp(target, speed=speed)
-        if mode == "pause":
-            plan.insert(1, self._pause(0.0))
+        speed = self._mode_speed(mode)
+        plan = self._grasp_phase(mode, target)
         arc = self._arc(target, place)
         drop_at = round(cfg.drop_fraction * len(arc)) if mode == "drop" else len(arc)
         for k, point in enumerate(arc):

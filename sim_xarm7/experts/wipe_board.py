@@ -14,13 +14,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sim_xarm7.experts.pick_place import (
-    PickPlaceConfig,
-    PickPlaceExpert,
-    PickTarget,
-    Point,
-    shifted,
-)
+from sim_xarm7.experts.grasp_phase import GraspPhaseExpert
+from sim_xarm7.experts.pick_place import PickPlaceConfig, PickTarget, Point, shifted
 from sim_xarm7.experts.waypoints import FOREVER, Segment
 
 if TYPE_CHECKING:
@@ -40,7 +35,7 @@ class WipeBoardExpertConfig(PickPlaceConfig):
     drop_travel: float = 0.03  # how far toward the board the eraser slips out (drop mode)
 
 
-class WipeBoardExpert(PickPlaceExpert):
+class WipeBoardExpert(GraspPhaseExpert):
     """One plan per expert mode for `WipeBoard`; reads the board, dirt and eraser from the task."""
 
     def __init__(
@@ -56,7 +51,7 @@ class WipeBoardExpert(PickPlaceExpert):
         # Wipe with the eraser square to the board: the board yaw plus the half turn nearest the
         # grasp yaw (the pad is symmetric), so the wrist turns little.
         self.wipe_yaw = task.board_yaw + np.pi * round((grasp_yaw - task.board_yaw) / np.pi)
-        # wrong_object wipes the mirror image of the dirt, in the other (clean) half of the board.
+        # wrong_object wipes the mirror image of the dirt, at the other (clean) end of the board.
         self.area = task.dirt[:, ::-1] if mode == "wrong_object" else task.dirt
         target = PickTarget(grasp=task.grasp_point, yaw=lambda: grasp_yaw)
         super().__init__(
@@ -93,22 +88,8 @@ class WipeBoardExpert(PickPlaceExpert):
         cfg = self.cfg
         if mode == "stall":
             return self._stall_plan(target)
-        speed = cfg.timeout_slowdown if mode == "timeout" else 1.0
-        plan: list[Segment] = []
-        if mode in ("regrasp", "grasp_miss"):
-            offset = self._miss_offset(target)
-            plan += self._grasp(target, offset)
-            if mode == "regrasp":
-                retry = shifted(target.grasp, 0.05, offset)
-                plan += [
-                    Segment(retry, 1.0, speed=cfg.slow_speed, name="lift"),
-                    Segment(retry, 0.0, min_steps=1, hold_steps=cfg.open_steps, name="open"),
-                    *self._grasp(target),
-                ]
-        else:
-            plan += self._grasp(target, speed=speed)
-        if mode == "pause":
-            plan.insert(1, self._pause(0.0))
+        speed = self._mode_speed(mode)
+        plan = self._grasp_phase(mode, target)
         lanes = self._lanes()
         first = lanes[0][0]
         lifted = shifted(target.grasp, height=None, z=cfg.carry_height)

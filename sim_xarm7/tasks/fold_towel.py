@@ -94,7 +94,7 @@ class FoldTowel(Task):
         self._gripper_body = model.eq_obj1id[self._pinch]
         self._gripper_ctrl = model.actuator(GRIPPER_ACTUATOR).id
         self._finger_qpos = np.array([model.joint(n).qposadr[0] for n in FINGER_JOINTS])
-        self._closing = False
+        self._was_closing = False
 
     # Layout ------------------------------------------------------------------------------------
 
@@ -123,7 +123,7 @@ class FoldTowel(Task):
         centre = np.array([rng.uniform(*cfg.centre_x), rng.uniform(*cfg.centre_y)])
         self._place_towel(centre, CANONICAL_YAW + rng.uniform(-cfg.yaw_jitter, cfg.yaw_jitter))
         self.data.eq_active[self._pinch] = 0
-        self._closing = False
+        self._was_closing = False
         side = str(rng.choice(["left", "right"]))
         other = "right" if side == "left" else "left"
         self.moved_corner, self.target_corner = (
@@ -174,7 +174,7 @@ class FoldTowel(Task):
     def before_step(self, step: int) -> None:
         """Engage the pinch as the gripper starts closing over a vertex; release it on opening."""
         closed = self._gripper_commanded_closed()
-        if closed and not self._closing:
+        if closed and not self._was_closing:
             vertex = self.vertex_between_pads()
             if vertex is not None:
                 body = self._vertex_bodies[vertex]
@@ -188,7 +188,7 @@ class FoldTowel(Task):
                 self.data.eq_active[self._pinch] = 1
         elif not closed:
             self.data.eq_active[self._pinch] = 0
-        self._closing = closed
+        self._was_closing = closed
 
     # Detector and progress ---------------------------------------------------------------------
 
@@ -198,7 +198,7 @@ class FoldTowel(Task):
         )
 
     def is_folded(self) -> bool:
-        """Corner-distance detector: moved corner on the (unmoved) target corner, cloth not bunched."""
+        """Corner distances: moved corner on the (unmoved) target corner, cloth not bunched."""
         cfg = self.config
         v = self.vertices()
         target_shift = np.linalg.norm(

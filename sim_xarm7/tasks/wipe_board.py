@@ -244,7 +244,7 @@ class WipeBoard(Task):
         return 0.0
 
     def object_state(self) -> np.ndarray:
-        """Eraser pose (7), board centre (3) and yaw, clean fraction, dirt still on each mark (40)."""
+        """Eraser pose (7), board centre (3) and yaw, clean fraction, dirt left per mark (40)."""
         board = np.append(self.data.mocap_pos[self._board_mocap], self.board_yaw)
         remaining = (self.dirt & ~self.erased).astype(float).reshape(-1)
         return np.concatenate([self.eraser.pose, board, [self.clean_fraction()], remaining])
