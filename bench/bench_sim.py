@@ -106,7 +106,7 @@ def recording_throughput(cfg: BenchSimConfig) -> dict:
 def main(cfg: BenchSimConfig) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("SVT_LOG", "1")
-    start = time.perf_counter()
+    start, load_at_start = time.perf_counter(), os.getloadavg()[0]
     speed = {
         task: measure_speed(task, cfg.image_size, cfg.fps, cfg.speed_steps, cfg.seed)
         for task in sorted(TASKS)
@@ -119,6 +119,8 @@ def main(cfg: BenchSimConfig) -> None:
         "config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
         "machine": {
             "cpu_count": os.cpu_count(),
+            # Other work on the machine slows every figure here; these say how busy it was.
+            "load_average_1min_at_start": load_at_start,
             "load_average_1min_at_end": os.getloadavg()[0],
             "platform": platform.platform(),
             "mujoco": mujoco.__version__,
