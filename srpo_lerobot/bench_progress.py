@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 from lerobot.configs import parser
 
 from srpo_lerobot.encoders import EncoderConfig
@@ -44,7 +45,12 @@ class ProgressBenchConfig:
     encoders: list[str] = field(default_factory=lambda: ["world_model", "random_cnn", "pixel"])
     # Local V-JEPA 2 folder; when given, `vjepa2` is benchmarked too.
     vjepa2_path: str | None = None
-    progress: ProgressConfig = field(default_factory=ProgressConfig)
+    # The paper's benchmark normalises failures per episode (appendix B: farthest prefix -> 0, zero
+    # distance -> 1); with the training reward (sigmoid of distances standardised over the task's
+    # failures) final failure values are spread alike for any encoder, which blinds MMD and SMD.
+    progress: ProgressConfig = field(
+        default_factory=lambda: ProgressConfig(failure_reward="episode_max")
+    )
     output_dir: Path = Path("bench/results")
     # Where fitted checkpoints and scratch outputs go.
     work_dir: Path = Path("outputs/bench_progress")
@@ -241,6 +247,11 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
             "GT_spearman_*": "mean per-episode Spearman(predicted progress, sim ground-truth stage progress)",
         },
         "seed": cfg.seed,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(),
+            "load_average_1min_at_start": os.getloadavg()[0],
+        },
         "encoders": {},
     }
     results = {}

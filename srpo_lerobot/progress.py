@@ -1,10 +1,13 @@
 """Per-step self-referential progress R_t from prefix embeddings (SRPO paper, appendix B).
 
 Successes are measured against their own full-video embedding (min-max: farthest prefix -> 0,
-the whole video -> 1). Failures are measured against the nearest success-cluster centre and
-standardised against the task's failures: R_t = alpha * sigmoid((mu_f - d_t) / sigma_f), where
-mu_f, sigma_f are the mean and std of the failures' full-video distances, so a failure's final
-value equals the trajectory-level SRPO reward used online.
+the whole video -> 1). Failures are measured against the nearest success-cluster centre. Two
+failure normalisations (`FAILURE_REWARDS`):
+- `sigmoid` (the training reward): standardised against the task's failures,
+  R_t = alpha * sigmoid((mu_f - d_t) / sigma_f), mu_f, sigma_f the mean and std of the failures'
+  full-video distances, so a failure's final value equals the trajectory-level SRPO reward.
+- `episode_max` (the paper's benchmark protocol, appendix B): R_t = 1 - d_t / max_t d_t, the
+  farthest prefix -> 0 and zero distance -> 1, per episode.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 AGGREGATIONS = ("mean", "last")
+FAILURE_REWARDS = ("sigmoid", "episode_max")
 METRICS = ("l2", "l1")
 
 
@@ -96,3 +100,10 @@ def failure_progress(
     """alpha * sigmoid(z) with z = (mu_f - d) / sigma_f: closer than the typical failure -> z > 0."""
     z = (scale.mean - np.asarray(distance_to_success, dtype=np.float64)) / scale.std
     return alpha / (1.0 + np.exp(-np.clip(z, -500, 500)))
+
+
+def failure_progress_episode_max(distance_to_success: np.ndarray) -> np.ndarray:
+    """Appendix-B normalisation: 1 - d / max(d) within the episode (farthest -> 0, zero distance -> 1)."""
+    d = np.asarray(distance_to_success, dtype=np.float64)
+    top = d.max()
+    return np.ones_like(d) if top <= 0 else 1.0 - d / top

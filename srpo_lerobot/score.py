@@ -39,10 +39,12 @@ from srpo_lerobot.episodes import (
     dataset_fingerprint,
 )
 from srpo_lerobot.progress import (
+    FAILURE_REWARDS,
     FailureScale,
     causal_prefix_embeddings,
     distances,
     failure_progress,
+    failure_progress_episode_max,
     success_progress,
 )
 
@@ -66,6 +68,8 @@ class ProgressConfig:
     min_context: int = 10
     # Failures' progress is alpha * sigmoid(z); successes end at 1.
     alpha: float = 0.8
+    # Failure normalisation: sigmoid (training reward) or episode_max (paper's benchmark protocol).
+    failure_reward: str = "sigmoid"
     # Ablation "fixed external references": take the success references from this dataset instead.
     reference_root: Path | None = None
 
@@ -86,6 +90,10 @@ class ScoreConfig:
     def validate(self) -> None:
         if self.progress.mode not in MODES:
             raise ValueError(f"--progress.mode={self.progress.mode!r} is not one of {MODES}.")
+        if self.progress.failure_reward not in FAILURE_REWARDS:
+            raise ValueError(
+                f"--progress.failure_reward={self.progress.failure_reward!r} is not one of {FAILURE_REWARDS}."
+            )
         if not 0 <= self.progress.alpha <= 1:
             raise ValueError(f"--progress.alpha={self.progress.alpha} must be in [0, 1].")
 
@@ -259,11 +267,11 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
         if prefix is None:
             episode = reader.read(int(r["episode_index"]))
             prefix = prefix_embeddings(encoder, episode.frames, cfg.progress)
-        r["progress"] = failure_progress(
-            distances(prefix, references[task].centres, encoder.metric),
-            scales[task],
-            cfg.progress.alpha,
-        )
+        to_success = distances(prefix, references[task].centres, encoder.metric)
+        if cfg.progress.failure_reward == "episode_max":
+            r["progress"] = failure_progress_episode_max(to_success)
+        else:
+            r["progress"] = failure_progress(to_success, scales[task], cfg.progress.alpha)
     encode_seconds = time.perf_counter() - encode_began
 
     moments = DeltaMoments()

@@ -22,6 +22,7 @@ from srpo_lerobot.progress import (
     causal_prefix_embeddings,
     distances,
     failure_progress,
+    failure_progress_episode_max,
     success_progress,
 )
 
@@ -182,3 +183,8 @@ def test_task_metrics_and_average_skip_missing_values():
     assert np.isnan(m["GT_spearman_failure"])  # flat truth: no ranking to compare with
     avg = average_metrics({"a": {"SC": 1.0}, "b": {"SC": float("nan")}, "c": {"SC": 0.5}})
     assert avg["SC"] == 0.75
+
+
+def test_episode_max_failure_normalisation_follows_appendix_b():
+    d = np.array([4.0, 2.0, 1.0, 0.0])
+    np.testing.assert_allclose(failure_progress_episode_max(d), [0.0, 0.5, 0.75, 1.0])
