@@ -22,9 +22,8 @@ import json
 import logging
 import os
 import shutil
-import subprocess
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +49,7 @@ from srpo_lerobot.eval import (
     write_json_atomically,
 )
 from srpo_lerobot.score import PROGRESS_FILE, ScoreConfig, score_dataset, write_outputs
+from srpo_lerobot.train import main as train_main
 
 logger = logging.getLogger(__name__)
 
@@ -214,6 +214,21 @@ def score(cfg: SRPORetrainConfig, dataset: Path) -> None:
     write_outputs(score_dataset(score_cfg), dataset)
 
 
+def run_srpo_train(args: list[str]) -> None:
+    """srpo-train's CLI in this process (LeRobot's config parser reads sys.argv itself)."""
+    saved_argv = sys.argv
+    sys.argv = ["srpo-train", *args]
+    try:
+        train_main()
+    except (Exception, SystemExit) as error:  # any failure of the sub-tool ends the round
+        raise RuntimeError(
+            f"srpo-train {' '.join(args)} failed ({error}); fix the cause and rerun srpo-retrain "
+            "with the same arguments to redo the round"
+        ) from error
+    finally:
+        sys.argv = saved_argv
+
+
 def train(cfg: SRPORetrainConfig, previous: Path, dataset: Path, output_dir: Path) -> Path:
     """Continue the srpo-train run of `previous` on `dataset` for `cfg.steps` more steps."""
     target_step = training_step(previous) + cfg.steps
@@ -221,10 +236,7 @@ def train(cfg: SRPORetrainConfig, previous: Path, dataset: Path, output_dir: Pat
     if checkpoint.is_dir() and training_step(checkpoint) == target_step:
         return checkpoint
     shutil.rmtree(output_dir, ignore_errors=True)
-    command = [
-        sys.executable,
-        "-m",
-        "srpo_lerobot.train",
+    args = [
         f"--config_path={previous / TRAIN_CONFIG_NAME}",
         "--resume=true",
         f"--dataset.root={dataset}",
@@ -236,13 +248,8 @@ def train(cfg: SRPORetrainConfig, previous: Path, dataset: Path, output_dir: Pat
         f"--seed={cfg.seed}",
         *cfg.train_args,
     ]
-    logger.info("srpo-train: %s", " ".join(command))
-    completed = subprocess.run(command, check=False)
-    if completed.returncode != 0:
-        raise RuntimeError(
-            f"srpo-train exited with {completed.returncode} (command above); fix the cause and "
-            "rerun srpo-retrain with the same arguments to redo the round"
-        )
+    logger.info("srpo-train %s", " ".join(args))
+    run_srpo_train(args)
     return checkpoint
 
 
@@ -277,8 +284,10 @@ def start(cfg: SRPORetrainConfig) -> list[dict[str, Any]]:
 
 
 def check_plan(round_dir: Path, plan: dict[str, Any]) -> None:
-    """An interrupted round may only be continued with the same inputs."""
+    """An interrupted round may only be continued with the inputs its merged and scored dataset
+    came from (training flags may change: an unfinished training is redone)."""
     path = round_dir / PLAN_FILENAME
+    plan = json.loads(json.dumps(plan, default=str))
     if path.is_file():
         stored = json.loads(path.read_text())
         if stored != plan:
@@ -334,9 +343,8 @@ def retrain(cfg: SRPORetrainConfig) -> list[dict[str, Any]]:
             "dataset": str(previous_dataset),
             "new_episodes": [str(s) for s in sources],
             "checkpoint": str(previous_checkpoint),
-            "steps": cfg.steps,
             "seed": cfg.seed,
-            "train_args": cfg.train_args,
+            "score": asdict(cfg.score),
         },
     )
     dataset = round_dir / "dataset"

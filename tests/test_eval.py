@@ -76,9 +76,15 @@ def eval_config(checkpoint: Path, output_dir: Path, **overrides) -> SRPOEvalConf
     return SRPOEvalConfig(
         policy=PolicyPathConfig(path=checkpoint),
         task=TASK,
-        episode_length=EPISODE_LENGTH,
         output_dir=output_dir,
-        **{"num_episodes": 3, "seed": 7, "num_workers": 0, "num_videos": 0, **overrides},
+        **{
+            "episode_length": EPISODE_LENGTH,
+            "num_episodes": 3,
+            "seed": 7,
+            "num_workers": 0,
+            "num_videos": 0,
+            **overrides,
+        },
     )
 
 
@@ -196,6 +202,21 @@ def test_agrees_with_lerobot_eval(checkpoint, tmp_path, monkeypatch):
     (task_metrics,) = [t["metrics"] for t in lerobot_info["per_task"]]
     assert task_metrics["successes"] == [r["success"] for r in ours["per_episode"]]
     assert [len(a) for a in our_actions] == [r["length"] for r in ours["per_episode"]]
+
+
+def test_camera_policy_gets_its_image_size(tmp_path):
+    """A policy reading both cameras at 64 px: the env renders at 64 px for it (and the video)."""
+    image = PolicyFeature(type=FeatureType.VISUAL, shape=(3, 64, 64))
+    inputs = {**STATE_INPUTS, **{f"observation.images.{cam}": image for cam in ("front", "wrist")}}
+    checkpoint = save_tiny_act(tmp_path / "pretrained_model", inputs)
+    cfg = eval_config(checkpoint, tmp_path / "eval", num_episodes=1, num_videos=1, episode_length=4)
+    (row,) = evaluate(cfg)["per_episode"]
+    assert row["length"] == 4
+    import av
+
+    with av.open(str(tmp_path / "eval" / row["video"])) as container:
+        frame = next(container.decode(video=0))
+    assert (frame.height, frame.width) == (64, 128)
 
 
 def test_wilson_interval_known_values():

@@ -152,6 +152,10 @@ def test_rounds_merge_rescore_resume_and_keep_a_history(first_run, tmp_path, mon
     }
     assert rounds[1]["episodes_added"] == 1 and rounds[1]["sources"] == [str(expert)]
     assert rounds[1]["train_step"] == 2 * STEPS  # continued, not restarted
+    new_checkpoint = Path(rounds[1]["checkpoint"])
+    train_config = json.loads((new_checkpoint / "train_config.json").read_text())
+    assert train_config["dataset"]["root"] == str(merged)
+    assert train_config["progress_path"] == str(merged / PROGRESS_FILE)
     for row in rounds:
         evaluation = json.loads(Path(row["eval"]["eval_info"]).read_text())["aggregated"]
         assert row["eval"]["successes"] == evaluation["successes"]
@@ -168,7 +172,6 @@ def test_rounds_merge_rescore_resume_and_keep_a_history(first_run, tmp_path, mon
     failures = progress[progress["episode_index"] < 2]
     assert failures["progress"].max() > 0  # now measured against the success reference
 
-    new_checkpoint = Path(rounds[1]["checkpoint"])
     before, after = (
         load_file(start / "model.safetensors"),
         load_file(new_checkpoint / "model.safetensors"),
@@ -208,3 +211,31 @@ def test_bad_input_names_the_fix(first_run, tmp_path, monkeypatch):
     )
     assert "cannot be resumed" in message and "checkpoints/last/pretrained_model" in message
     assert not (out / "retrain_history.json").exists()
+
+
+def test_a_failed_round_is_finished_by_the_rerun(first_run, tmp_path, monkeypatch):
+    """Training fails (bad flag): the error says to rerun; the rerun keeps the merged, scored
+    set and redoes only the training and the eval."""
+    _, base, start = first_run
+    out = tmp_path / "retrain"
+    batch = rollouts(start, tmp_path / "own", seed=50)
+    args = [f"--output_dir={out}", *RETRAIN, f"--new_episodes=[{batch}]"]
+    with pytest.raises(SystemExit) as exit_info:
+        run_cli(
+            monkeypatch,
+            retrain_module,
+            *args,
+            f"--dataset.root={base}",
+            f"--policy.path={start}",
+            "--train_args=[--batch_size=0]",
+        )
+    message = str(exit_info.value.code)
+    assert "srpo-train" in message and "batch_size" in message and "rerun" in message
+    merged = out / "round_001" / "dataset"
+    scored = (merged / PROGRESS_FILE).stat().st_mtime_ns
+    assert len(json.loads((out / "retrain_history.json").read_text())["rounds"]) == 1
+
+    run_cli(monkeypatch, retrain_module, *args)
+    rounds = json.loads((out / "retrain_history.json").read_text())["rounds"]
+    assert [r["round"] for r in rounds] == [0, 1] and rounds[1]["train_step"] == 2 * STEPS
+    assert (merged / PROGRESS_FILE).stat().st_mtime_ns == scored
