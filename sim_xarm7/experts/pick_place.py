@@ -8,7 +8,7 @@ lift, transit, release, retreat, and the scripted imperfections and failures) is
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -38,6 +38,7 @@ class PickPlaceConfig:
     pause_steps: tuple[int, int] = (8, 16)  # a pause lasts this many control steps (inclusive)
     timeout_slowdown: float = 0.25  # speed factor in timeout mode
     stall_fraction: tuple[float, float] = (0.3, 0.8)  # how far toward the object a stall gets
+    speed_variation: float = 0.2  # each episode's speeds are scaled by U(1 - v, 1 + v)
 
 
 @dataclass
@@ -61,7 +62,9 @@ class PickPlaceExpert:
         wrong_target: PickTarget | None = None,
         config: PickPlaceConfig | None = None,
     ):
-        self.cfg = config or PickPlaceConfig()
+        config = config or PickPlaceConfig()
+        scale = rng.uniform(1.0 - config.speed_variation, 1.0 + config.speed_variation)
+        self.cfg = replace(config, speed=config.speed * scale, slow_speed=config.slow_speed * scale)
         self.rng = rng
         if mode == "wrong_object":
             if wrong_target is None:
