@@ -51,7 +51,9 @@ $(VENV)/.deps-installed: requirements.lock
 venv: sysdeps $(VENV)/.deps-installed
 	@stamp="$(CURDIR) $$(sha256sum pyproject.toml | cut -c1-12)"; \
 	if [ "$$(cat "$(VENV)/.project-installed" 2>/dev/null)" != "$$stamp" ]; then \
-		"$(PY)" -m pip install --quiet --no-deps --no-build-isolation -e . $(PIP_QUIET) && echo "$$stamp" > "$(VENV)/.project-installed"; \
+		"$(PY)" -m pip install --quiet --no-deps --no-build-isolation -e . > "$(VENV)/.project-install.log" 2>&1 \
+			|| { cat "$(VENV)/.project-install.log"; exit 1; }; \
+		echo "$$stamp" > "$(VENV)/.project-installed"; \
 	fi
 	@ln -sfn "$(VENV)" .venv
 
