@@ -157,6 +157,37 @@ def test_eraser_erases_only_when_pressed_and_only_under_its_pad():
     env.close()
 
 
+def test_a_fast_pressed_stroke_erases_what_it_passed_over():
+    env = gym.make("sim_xarm7/WipeBoard-v0", render_mode=None).unwrapped
+    env.reset(seed=0)
+    task = env.task
+    hold = np.append(env.home_qpos, 0.0)
+    marks = task.mark_local_xy()
+    columns = np.flatnonzero(task.dirt.any(axis=0))
+    at_first_end = columns[0] < marks.shape[1] / 2
+    outer = 0 if at_first_end else marks.shape[1] - 1  # the board's end beyond the dirt
+    inner = columns[-1] + 2 if at_first_end else columns[0] - 2  # two columns clear of the dirt
+    row = np.flatnonzero(task.dirt.any(axis=1))[0]
+    z = task.board_top() + task.pad_half_size()[2]
+
+    def pressed_at(column: int) -> None:
+        """Put the eraser there pushed down, and hold it two control steps (sampled pressed)."""
+        xy = task.board_to_world(marks[row, column])
+        task.eraser.place(np.append(xy, z), yaw=task.board_yaw)
+        env.data.xfrc_applied[task.eraser.body_id, 2] = -8.0
+        env.step(hold)
+        env.step(hold)
+
+    pressed_at(inner)
+    assert not task.erased.any()  # nothing under the pad there
+    pressed_at(outer)  # a step later the pad is at the board's end: a fast stroke along the row
+    stroke = np.zeros_like(task.dirt)
+    stroke[row, min(outer, inner) : max(outer, inner) + 1] = True
+    assert np.all(task.erased[stroke & task.dirt])  # incl. the columns the pad never rested on
+    assert not task.marks_under_pad()[stroke & task.dirt].all()  # it ends beyond some of them
+    env.close()
+
+
 def test_towel_detector_reads_corner_distances(envs):
     env = envs["fold_towel"]
     env.reset(seed=6)

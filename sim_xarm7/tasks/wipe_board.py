@@ -3,14 +3,15 @@
 The board (assets/wipe_board.xml) carries a 5 x 8 grid of visual-only mark geoms; each episode
 draws a rectangle of dirt at one end of the board by making those marks opaque (the two central
 columns stay clean, so the mirror-image area at the other end, which the `wrong_object` expert
-wipes, is at least two columns away from the dirt). A mark is
-erased (alpha 0) once the eraser pad covers it while pressed onto the board: a pad-board normal
-force above `press_force`, well above the eraser's own weight, so an eraser merely lying on the
-board erases nothing. Success: at least `clean_fraction` of the dirt is gone.
+wipes, is at least two columns away from the dirt). A mark is erased (alpha 0) once the eraser
+pad covers it while pressed onto the board: a pad-board normal force above `press_force`, well
+above the eraser's own weight, so an eraser merely lying on the board erases nothing. Success: at
+least `clean_fraction` of the dirt is gone.
 
 The marks are updated at the start of each control step from the state the last step left (the
-task's `before_step` hook), i.e. at 10 Hz; the expert's wiping speed keeps the pad's travel per
-step well below the pad's length, so no mark is skipped between two samples.
+task's `before_step` hook), i.e. at 10 Hz; between two samples at which the pad was pressed, the
+marks it swept over on the straight line between them are erased too, so fast strokes skip
+nothing.
 """
 
 from __future__ import annotations
@@ -130,6 +131,7 @@ class WipeBoard(Task):
         self.dirt = np.zeros(self.mark_grid.shape, dtype=bool)
         self.dirt[row0 : row0 + height, col0 : col0 + width] = True
         self.erased = np.zeros_like(self.dirt)
+        self._pressed_at: np.ndarray | None = None  # pad centre at the last pressed sample
         self._show_marks()
         self.description = "wipe the marks off the whiteboard with the eraser"
 
@@ -193,21 +195,32 @@ class WipeBoard(Task):
                 total += force[0]
         return total
 
-    def marks_under_pad(self) -> np.ndarray:
-        """(rows, cols) mask of the marks whose centre lies within the pad's footprint."""
-        pad_pos = self.data.geom_xpos[self._pad_geom]
+    def marks_under_pad(self, pad_centre: np.ndarray | None = None) -> np.ndarray:
+        """(rows, cols) mask of the marks whose centre lies within the pad's footprint (the pad as
+        it is now, or moved to `pad_centre` with its current orientation)."""
+        centre = self.data.geom_xpos[self._pad_geom] if pad_centre is None else pad_centre
         pad_rot = self.data.geom_xmat[self._pad_geom].reshape(3, 3)
-        local = (self.data.geom_xpos[self.mark_grid] - pad_pos) @ pad_rot
+        local = (self.data.geom_xpos[self.mark_grid] - centre) @ pad_rot
         return np.all(np.abs(local[..., :2]) <= self.pad_half_size()[:2], axis=-1)
 
     def is_pressed(self) -> bool:
         return self.pad_press_force() >= self.config.press_force
 
     def before_step(self, step: int) -> None:
-        """Erase the dirt the pressed pad covers now."""
+        """Erase the dirt the pressed pad covers now, and what it swept over since the last step
+        if it was pressed then too (a fast stroke must not skip marks between two samples)."""
         if not self.is_pressed():
+            self._pressed_at = None
             return
-        newly = self.marks_under_pad() & self.dirt & ~self.erased
+        centre = self.data.geom_xpos[self._pad_geom].copy()
+        covered = self.marks_under_pad()
+        if self._pressed_at is not None:
+            spacing = self.pad_half_size()[:2].min()  # samples closer than the pad's half size
+            samples = int(np.ceil(np.linalg.norm(centre - self._pressed_at) / spacing))
+            for point in np.linspace(self._pressed_at, centre, samples + 1)[:-1]:
+                covered |= self.marks_under_pad(point)
+        self._pressed_at = centre
+        newly = covered & self.dirt & ~self.erased
         if np.any(newly):
             self.erased |= newly
             self._show_marks()
