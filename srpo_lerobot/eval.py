@@ -32,7 +32,7 @@ import draccus
 import gymnasium as gym
 import numpy as np
 import torch
-from lerobot.configs import PreTrainedConfig
+from lerobot.configs import PreTrainedConfig, parser
 from lerobot.envs import make_env_pre_post_processors, preprocess_observation
 from lerobot.envs.utils import env_to_policy_features
 from lerobot.policies import PreTrainedPolicy, make_policy, make_pre_post_processors
@@ -185,6 +185,9 @@ def check_features(policy_cfg: PreTrainedConfig, env_cfg: SimXArm7EnvConfig) -> 
 def load_policy_config(cfg: SRPOEvalConfig) -> PreTrainedConfig:
     """The checkpoint's policy config on the requested device, checked against the env."""
     path = checkpoint_path(cfg.policy.path)
+    # The project's own policies (srpo_lerobot.policies.*) register with LeRobot on import; worker
+    # processes import them when they unpickle the config.
+    parser.load_plugin("srpo_lerobot.policies")
     policy_cfg = PreTrainedConfig.from_pretrained(path)
     policy_cfg.pretrained_path = path
     policy_cfg.device = cfg.policy.device
