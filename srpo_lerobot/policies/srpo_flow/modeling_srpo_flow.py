@@ -112,21 +112,17 @@ class SRPOFlowModel(nn.Module):
                 "(make_pre_post_processors), which tokenises the `task` string"
             )
         tokens = batch[OBS_LANGUAGE_TOKENS]
-        language = self.language_embedding(tokens) + self.language_position[: tokens.shape[1]]
-        embeddings = [language]
-        padding = [~batch[OBS_LANGUAGE_ATTENTION_MASK].bool()]
+        embeddings = [self.language_embedding(tokens) + self.language_position[: tokens.shape[1]]]
         for i, key in enumerate(self.image_keys):
             embeddings.append(self.view_encoder(batch[key]) + self.view_embedding[i])
         for proj, key in ((self.state_proj, OBS_STATE), (self.env_state_proj, OBS_ENV_STATE)):
             if proj is not None:
                 embeddings.append(proj(batch[key])[:, None])
-        bsize = tokens.shape[0]
-        for emb in embeddings[1:]:
-            padding.append(torch.zeros(bsize, emb.shape[1], dtype=torch.bool, device=emb.device))
-        prefix_padding = torch.cat(padding, dim=1)
-        prefix = self.prefix_encoder(
-            torch.cat(embeddings, dim=1), src_key_padding_mask=prefix_padding
-        )
+        prefix = torch.cat(embeddings, dim=1)
+        # Only language tokens pad; image and state tokens are always there.
+        prefix_padding = torch.zeros(prefix.shape[:2], dtype=torch.bool, device=prefix.device)
+        prefix_padding[:, : tokens.shape[1]] = ~batch[OBS_LANGUAGE_ATTENTION_MASK].bool()
+        prefix = self.prefix_encoder(prefix, src_key_padding_mask=prefix_padding)
         return prefix, prefix_padding
 
     def velocity(
@@ -197,16 +193,14 @@ class SRPOFlowPolicy(PreTrainedPolicy):
         """Forget queued actions; call whenever the environment is reset."""
         self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
 
-    def chunk_shape(self, batch: dict[str, Tensor]) -> tuple[int, int, int]:
-        bsize = batch[OBS_LANGUAGE_TOKENS].shape[0]
-        return bsize, self.config.chunk_size, self.config.action_feature.shape[0]
-
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], noise: Tensor | None = None) -> Tensor:
         """A (B, chunk_size, action_dim) chunk in normalised units; `noise` fixes the sample."""
         self.eval()
         if noise is None:
-            noise = sample_noise(self.chunk_shape(batch), batch[OBS_LANGUAGE_TOKENS].device)
+            tokens = batch[OBS_LANGUAGE_TOKENS]
+            shape = (tokens.shape[0], self.config.chunk_size, self.config.action_feature.shape[0])
+            noise = sample_noise(shape, tokens.device)
         return self.model.sample_actions(batch, noise)
 
     @torch.no_grad()
