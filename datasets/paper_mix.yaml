@@ -2,7 +2,7 @@
 # failure mix of the paper's real-robot data (700 successes / 300 failures per task). Successes
 # include imperfect ones (pauses, regrasps); failures are spread evenly over the five kinds seen
 # on the real robot. This is srpo-record's default mix (sim_xarm7.recording.PAPER_FAILURE_MIX).
-#   python -m srpo_lerobot.record --config_path=datasets/paper_mix.yaml --dataset.root=datasets/paper_mix
+#   srpo-record --config_path=datasets/paper_mix.yaml --dataset.root=datasets/paper_mix
 task: all
 num_episodes: 1000
 image_size: 96

@@ -1,7 +1,7 @@
 """srpo-record: record scripted sim episodes into a LeRobotDataset v3.
 
-    python -m srpo_lerobot.record --task=put_apple --num_episodes=50 --dataset.root=datasets/apple --seed=0
-    python -m srpo_lerobot.record --config_path=datasets/paper_mix.yaml --dataset.root=datasets/paper
+    srpo-record --task=put_apple --num_episodes=50 --dataset.root=datasets/apple --seed=0
+    srpo-record --config_path=datasets/paper_mix.yaml --dataset.root=datasets/paper_mix
 
 Workers simulate and render; the main process writes episodes in index order, so the dataset
 depends only on the seed. Every episode's mode is drawn from the failure mix; its label is the
