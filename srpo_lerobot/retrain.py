@@ -23,7 +23,7 @@ import logging
 import os
 import shutil
 import sys
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,11 @@ from lerobot.utils.constants import (
 )
 from lerobot.utils.utils import init_logging
 
+from srpo_lerobot.advantages import AdvantageConfig
+from srpo_lerobot.clusters import ClusterConfig
+from srpo_lerobot.encoders import EncoderConfig
+from srpo_lerobot.encoders.world_model import WorldModelConfig
+from srpo_lerobot.episodes import DatasetConfig
 from srpo_lerobot.eval import (
     EVAL_INFO_FILENAME,
     PolicyPathConfig,
@@ -48,7 +53,14 @@ from srpo_lerobot.eval import (
     evaluate,
     write_json_atomically,
 )
-from srpo_lerobot.score import PROGRESS_FILE, ScoreConfig, score_dataset, write_outputs
+from srpo_lerobot.eval import validate as validate_eval
+from srpo_lerobot.score import (
+    PROGRESS_FILE,
+    ProgressConfig,
+    ScoreConfig,
+    score_dataset,
+    write_outputs,
+)
 from srpo_lerobot.train import main as train_main
 
 logger = logging.getLogger(__name__)
@@ -61,6 +73,19 @@ PLAN_FILENAME = "round.json"
 class RetrainDatasetConfig:
     # First call only: the training set the starting checkpoint was trained on.
     root: Path | None = None
+
+
+@dataclass
+class RetrainScoreConfig:
+    """srpo-score settings for every round (its dataset is each round's merged set)."""
+
+    encoder: EncoderConfig = field(default_factory=WorldModelConfig)
+    progress: ProgressConfig = field(default_factory=ProgressConfig)
+    clusters: ClusterConfig = field(default_factory=ClusterConfig)
+    advantage: AdvantageConfig = field(default_factory=AdvantageConfig)
+    # Camera whose video is encoded.
+    camera: str = "observation.images.front"
+    keep_cache: bool = False
 
 
 @dataclass
@@ -90,8 +115,7 @@ class SRPORetrainConfig:
     seed: int = 0
     # Extra srpo-train flags for every round, e.g. [--batch_size=32,--num_workers=2].
     train_args: list[str] = field(default_factory=list)
-    # srpo-score settings (encoder, clusters, advantages); its dataset.root is each round's set.
-    score: ScoreConfig = field(default_factory=ScoreConfig)
+    score: RetrainScoreConfig = field(default_factory=RetrainScoreConfig)
     eval: RetrainEvalConfig = field(default_factory=RetrainEvalConfig)
 
 
@@ -137,23 +161,27 @@ def write_history(output_dir: Path, rounds: list[dict[str, Any]]) -> None:
     write_json_atomically(output_dir / HISTORY_FILENAME, {"rounds": rounds})
 
 
+def eval_config(
+    cfg: SRPORetrainConfig, checkpoint: Path | None, output_dir: Path
+) -> SRPOEvalConfig:
+    return SRPOEvalConfig(
+        policy=PolicyPathConfig(path=checkpoint, device=cfg.policy.device),
+        task=cfg.eval.task,
+        num_episodes=cfg.eval.num_episodes,
+        seed=cfg.seed,
+        output_dir=output_dir,
+        num_workers=cfg.eval.num_workers,
+        num_videos=cfg.eval.num_videos,
+        episode_length=cfg.eval.episode_length,
+    )
+
+
 def run_eval(cfg: SRPORetrainConfig, checkpoint: Path, output_dir: Path) -> dict[str, Any]:
     """srpo-eval of `checkpoint` into `output_dir`, reusing a finished one."""
     info_path = output_dir / EVAL_INFO_FILENAME
     if info_path.is_file():
         return json.loads(info_path.read_text())
-    return evaluate(
-        SRPOEvalConfig(
-            policy=PolicyPathConfig(path=checkpoint, device=cfg.policy.device),
-            task=cfg.eval.task,
-            num_episodes=cfg.eval.num_episodes,
-            seed=cfg.seed,
-            output_dir=output_dir,
-            num_workers=cfg.eval.num_workers,
-            num_videos=cfg.eval.num_videos,
-            episode_length=cfg.eval.episode_length,
-        )
-    )
+    return evaluate(eval_config(cfg, checkpoint, output_dir))
 
 
 def history_row(
@@ -205,13 +233,22 @@ def merge(sources: list[Path], destination: Path) -> None:
     os.replace(tmp, destination)
 
 
+def score_config(cfg: SRPORetrainConfig, dataset: Path | None) -> ScoreConfig:
+    return ScoreConfig(
+        dataset=DatasetConfig(root=dataset, camera=cfg.score.camera),
+        encoder=cfg.score.encoder,
+        progress=cfg.score.progress,
+        clusters=cfg.score.clusters,
+        advantage=cfg.score.advantage,
+        seed=cfg.seed,
+        keep_cache=cfg.score.keep_cache,
+    )
+
+
 def score(cfg: SRPORetrainConfig, dataset: Path) -> None:
     """srpo-score of the merged set, references recomputed from all of its successes."""
-    if (dataset / PROGRESS_FILE).is_file():
-        return
-    dataset_cfg = replace(cfg.score.dataset, root=dataset, repo_id=f"local/{dataset.parent.name}")
-    score_cfg = replace(cfg.score, dataset=dataset_cfg, output_dir=None, seed=cfg.seed)
-    write_outputs(score_dataset(score_cfg), dataset)
+    if not (dataset / PROGRESS_FILE).is_file():
+        write_outputs(score_dataset(score_config(cfg, dataset)), dataset)
 
 
 def run_srpo_train(args: list[str]) -> None:
@@ -308,6 +345,8 @@ def validate(cfg: SRPORetrainConfig) -> list[Path]:
         raise ValueError("--new_episodes is empty; pass the LeRobotDataset folder(s) to append")
     if cfg.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {cfg.steps}")
+    score_config(cfg, None).validate()
+    validate_eval(eval_config(cfg, None, Path(cfg.output_dir)))
     sources = [Path(s).resolve() for s in cfg.new_episodes]
     for source in sources:
         if not (source / "meta" / "info.json").is_file():

@@ -203,6 +203,8 @@ def test_bad_input_names_the_fix(first_run, tmp_path, monkeypatch):
 
     assert "--new_episodes is empty" in error(f"--dataset.root={base}", f"--policy.path={start}")
     assert "not a LeRobotDataset" in error(f"--new_episodes=[{tmp_path}]")
+    message = error(f"--new_episodes=[{base}]", "--eval.task=put_banana")
+    assert "unknown task 'put_banana'" in message and "put_apple" in message
     message = error(f"--new_episodes=[{base}]")
     assert "needs --dataset.root" in message and "--policy.path" in message
     random_policy = work / "random" / "pretrained_model"
