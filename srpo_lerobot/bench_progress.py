@@ -25,7 +25,14 @@ from lerobot.configs import parser
 from srpo_lerobot.encoders import EncoderConfig
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
-from srpo_lerobot.metrics import JSD_BINS, average_metrics, task_metrics
+from srpo_lerobot.metrics import (
+    JSD_BINS,
+    average_metrics,
+    monotonicity,
+    task_metrics,
+    temporal_correlation,
+)
+from srpo_lerobot.progress import causal_prefix_embeddings, distances, success_progress
 from srpo_lerobot.score import ProgressConfig, ScoreConfig, score_dataset
 
 logger = logging.getLogger(__name__)
@@ -144,6 +151,38 @@ def measure_scoring(cfg: ScoreConfig, episodes: list[int], work: Path) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def oracle_state_ceiling(reader: EpisodeReader, episodes: list[int], cfg: ProgressConfig) -> dict:
+    """SC and Mono of successes when the features are the sim's privileged state (robot + objects).
+
+    Not an encoder (it reads state, not pixels): it shows how monotone the SRPO success curve
+    (prefix aggregate vs full video) can be on these trajectories with perfect features.
+    """
+    import pandas as pd
+
+    keys = [
+        k
+        for k in ("observation.state", "observation.environment_state")
+        if k in reader.meta.features
+    ]
+    data = pd.read_parquet(reader.root / "data", columns=["episode_index", *keys])
+    state = np.hstack([np.stack(data[k].to_numpy()) for k in keys]).astype(np.float64)
+    state = (state - state.mean(axis=0)) / (state.std(axis=0) + 1e-6)
+    curves = []
+    for ep_idx in episodes:
+        if not reader.read(ep_idx, decode=False).success:
+            continue
+        prefix = causal_prefix_embeddings(
+            state[(data["episode_index"] == ep_idx).to_numpy()], "mean"
+        )
+        curves.append(success_progress(distances(prefix, prefix[-1:])))
+    return {
+        "features": keys,
+        "SC": temporal_correlation(curves),
+        "Mono": monotonicity(curves),
+        "n_success": len(curves),
+    }
+
+
 def encoder_config(
     name: str, cfg: ProgressBenchConfig, world_model_path: str | None
 ) -> EncoderConfig:
@@ -213,6 +252,10 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
     )
     work = Path(cfg.work_dir)
     world_model_path, fit_seconds = cfg.world_model_path, None
+    fit_root = str(cfg.fit_root or cfg.dataset.root)
+    if world_model_path is not None:
+        record = json.loads((Path(world_model_path) / "config.json").read_text())
+        fit_seconds, fit_root = record["fit_seconds"], record["dataset_root"]
     if "world_model" in names and world_model_path is None:
         fit_reader = EpisodeReader(
             DatasetConfig(
@@ -235,7 +278,7 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
         "dataset": {"root": str(reader.root), "episodes": len(episodes), "per_task": counts},
         "world_model": {
             "checkpoint": world_model_path,
-            "fit_root": str(cfg.fit_root or cfg.dataset.root),
+            "fit_root": fit_root,
             "fit_seconds": fit_seconds,
         },
         "metric_definitions": {
@@ -254,6 +297,7 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
         },
         "encoders": {},
     }
+    report["oracle_state_ceiling"] = oracle_state_ceiling(reader, episodes, cfg.progress)
     results = {}
     for name in names:
         score_cfg = ScoreConfig(

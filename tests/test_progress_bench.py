@@ -50,5 +50,7 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
         }
         assert -1 <= avg["SC"] <= 1 and 0 <= avg["JSD"] <= 0.6932
     assert "SMD>=10x_pixel" in report["goals_met"]
+    ceiling = saved["oracle_state_ceiling"]
+    assert ceiling["features"] == ["observation.state"] and ceiling["SC"] > 0.9
     assert (tmp_path / "results" / "progress_curves.png").stat().st_size > 1000
     assert "| world_model |" in (tmp_path / "results" / "progress.md").read_text()

@@ -1,0 +1,20 @@
+# Held-out data for the Progress Reward Benchmark (srpo-bench progress): every task round-robin,
+# the paper's failure mix (~7:3 successes:failures; the benchmark subsamples each task to 7:3).
+# Recorded for bench/results/progress.json with the sim at commit b6a5f7f:
+#   python -m srpo_lerobot.record --config_path=datasets/progress_heldout.yaml \
+#     --dataset.root=datasets/progress_heldout --num_workers=1
+#   python -m srpo_lerobot.bench progress --dataset.root=datasets/progress_heldout --seed=0
+task: all
+num_episodes: 100
+image_size: 96
+fps: 10
+seed: 1000
+mix:
+  clean: 0.50
+  pause: 0.10
+  regrasp: 0.10
+  grasp_miss: 0.06
+  drop: 0.06
+  wrong_object: 0.06
+  stall: 0.06
+  timeout: 0.06
