@@ -66,6 +66,8 @@ DEFAULT_IMAGE_SIZE = 96  # camera size when the policy reads no images (videos o
 
 @dataclass
 class PolicyPathConfig:
+    """Which checkpoint to load, and where to run it."""
+
     # A checkpoint folder holding config.json, model.safetensors and the processor files,
     # e.g. OUT/checkpoints/last/pretrained_model as srpo-train / lerobot-train write it.
     path: Path | None = None
@@ -74,6 +76,8 @@ class PolicyPathConfig:
 
 @dataclass
 class SRPOEvalConfig:
+    """One evaluation: a checkpoint, a task and how many seeded episodes."""
+
     policy: PolicyPathConfig = field(default_factory=PolicyPathConfig)
     # One of the registered sim tasks (sim_xarm7.tasks.TASKS).
     task: str = "put_apple"
@@ -348,7 +352,7 @@ def run_episodes(
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload([__name__])
     pool = ProcessPoolExecutor(
-        cfg.num_workers,
+        min(cfg.num_workers, cfg.num_episodes),
         mp_context=context,
         initializer=_init_worker,
         initargs=(cfg, policy_cfg, output_dir),

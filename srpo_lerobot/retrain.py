@@ -102,6 +102,8 @@ class RetrainEvalConfig:
 
 @dataclass
 class SRPORetrainConfig:
+    """One retraining round; the first call on an output_dir also names where training began."""
+
     # Holds retrain_history.json and one round_XXX/ folder per round.
     output_dir: Path | None = None
     # LeRobotDataset folders to append in this round (same features, fps and robot as the set).
@@ -348,11 +350,13 @@ def validate(cfg: SRPORetrainConfig) -> list[Path]:
     score_config(cfg, None).validate()
     validate_eval(eval_config(cfg, None, Path(cfg.output_dir)))
     sources = [Path(s).resolve() for s in cfg.new_episodes]
-    for source in sources:
-        if not (source / "meta" / "info.json").is_file():
+    for flag, root in [("--dataset.root", cfg.dataset.root)] + [
+        ("--new_episodes", s) for s in sources
+    ]:
+        if root is not None and not (Path(root) / "meta" / "info.json").is_file():
             raise FileNotFoundError(
-                f"{source} is not a LeRobotDataset (no meta/info.json); pass folders written by "
-                "srpo-record or srpo-eval --record_root"
+                f"{flag}: {root} is not a LeRobotDataset (no meta/info.json); pass folders "
+                "written by srpo-record or srpo-eval --record_root"
             )
     return sources
 
@@ -397,10 +401,9 @@ def retrain(cfg: SRPORetrainConfig) -> list[dict[str, Any]]:
     checkpoint = train(cfg, previous_checkpoint, dataset, round_dir / "train")
     eval_dir = round_dir / "eval"
     eval_info = run_eval(cfg, checkpoint, eval_dir)
+    added = [str(s) for s in sources]
     rounds.append(
-        history_row(
-            round_index, dataset, [str(s) for s in sources], checkpoint, eval_dir, eval_info
-        )
+        history_row(round_index, dataset, added, checkpoint.resolve(), eval_dir, eval_info)
     )
     write_history(cfg.output_dir, rounds)
     return rounds
