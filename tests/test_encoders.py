@@ -105,3 +105,27 @@ def test_world_model_warns_on_other_data_and_refuses_other_image_size(
 def test_world_model_missing_checkpoint_says_how_to_fit(tmp_path):
     with pytest.raises(FileNotFoundError, match="fit_encoder"):
         make_encoder(WorldModelConfig(path=str(tmp_path)))
+
+
+def test_interrupted_fit_resumes_to_the_same_weights(checkpoint, reader, tmp_path, monkeypatch):
+    from srpo_lerobot.encoders import world_model
+
+    cfg = WorldModelConfig(steps=40, batch_pairs=16, checkpoint_every=20)
+    real_step = torch.optim.AdamW.step
+    steps = []
+
+    def interrupt_after_25(self, *args, **kwargs):
+        steps.append(1)
+        if len(steps) == 25:
+            raise KeyboardInterrupt
+        return real_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", interrupt_after_25)
+    with pytest.raises(KeyboardInterrupt):
+        world_model.fit_world_model(cfg, reader, tmp_path, seed=0)
+    assert (tmp_path / "training_state.pt").is_file()  # saved at step 20
+    monkeypatch.setattr(torch.optim.AdamW, "step", real_step)
+    fit_world_model(cfg, reader, tmp_path, seed=0)
+    assert (tmp_path / "model.safetensors").read_bytes() == (
+        checkpoint / "model.safetensors"
+    ).read_bytes()

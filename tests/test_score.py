@@ -199,3 +199,25 @@ def test_external_references_ablation(root, tmp_path_factory, tmp_path):
         self_ref.table["progress"][success_rows], external.table["progress"][success_rows]
     )
     assert not np.allclose(self_ref.table["progress"], external.table["progress"])
+
+
+def test_interrupted_run_resumes_from_its_cache(root, tmp_path, monkeypatch):
+    original = score.prefix_embeddings
+    calls = []
+
+    def interrupt_on_fifth(encoder, frames, cfg):
+        calls.append(len(frames))
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        return original(encoder, frames, cfg)
+
+    monkeypatch.setattr(score, "prefix_embeddings", interrupt_on_fifth)
+    with pytest.raises(KeyboardInterrupt):
+        score_dataset(_config(root, tmp_path, RandomCNNConfig()))
+    assert len(list((tmp_path / ".srpo_cache").rglob("ep_*.npz"))) == 4
+    calls.clear()
+    monkeypatch.setattr(score, "prefix_embeddings", lambda *a: calls.append(1) or original(*a))
+    resumed = score_dataset(_config(root, tmp_path, RandomCNNConfig()))
+    assert len(calls) == len(resumed.episodes) - 4  # the four cached episodes are not re-encoded
+    fresh = score_dataset(_config(root, tmp_path / "fresh", RandomCNNConfig()))
+    np.testing.assert_array_equal(resumed.table["progress"], fresh.table["progress"])
