@@ -1,22 +1,19 @@
-"""Policy rollouts in the sim for online SRPO, in parallel worker processes.
+"""Policy rollouts in the sim for online SRPO: batched decisions here, physics in workers.
 
-Each rollout keeps its own video (front camera, every step), so every rollout gets its own
-embedding: the reference code merged a group's videos into one and collapsed SRPO to GRPO.
-A rollout also keeps what the policy update needs: the observation, sampled tokens and their
-log-probs at each decision, and how many of the chunk's actions were executed. Workers load the
-policy from the round's checkpoint folder, so weights travel by file, not by pickling. Results
-depend only on each plan's seeds, never on the number of workers.
+All of a round's rollouts advance together: one batched forward pass of the policy decides an
+action chunk for every unfinished rollout, then the simulation workers execute the chunks. Each
+rollout keeps its own video (the video camera after every step), so every rollout gets its own
+embedding: the reference code merged a group's videos into one and collapsed SRPO to GRPO. A
+rollout also keeps what the update needs: the observation, sampled tokens and their log-probs at
+each decision, and how many of the chunk's actions were executed. Each rollout samples from its
+own seeded generator; results do not depend on the number of workers.
 """
 
 from __future__ import annotations
 
-import multiprocessing
-import signal
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 from lerobot.configs import PreTrainedConfig
@@ -26,8 +23,8 @@ from lerobot.policies.factory import get_policy_class
 
 import srpo_lerobot.policies.srpo_tokens  # noqa: F401  registers --policy.type=srpo_tokens
 from sim_xarm7.model import CAMERAS
-from sim_xarm7.tasks import TASKS
 from srpo_lerobot.policies.srpo_tokens.modeling_srpo_tokens import tokens_to_action
+from srpo_lerobot.sim_workers import SimPool
 
 OBS_KEYS = ("agent_pos", "environment_state")
 
@@ -42,8 +39,6 @@ class RolloutPlan:
     task: str
     env_seed: int  # the group's initial state
     sample_seed: int  # this rollout's token sampling
-    policy_dir: str
-    temperature: float
 
 
 @dataclass
@@ -86,142 +81,86 @@ def observation_batch(
     return batch
 
 
-class RolloutWorker:
-    """One env per task and the current policy; simulates rollouts one after another."""
+class _InProgress:
+    """A rollout being collected."""
 
-    def __init__(self, image_size: int, max_episode_steps: int | None, video_camera: str):
-        self.image_size = image_size
-        self.max_episode_steps = max_episode_steps
-        self.video_camera = video_camera
-        self._envs: dict[str, gym.Env] = {}
-        self._policy_dir: str | None = None
-        self._loaded = None
+    def __init__(self, plan: RolloutPlan, observation: dict, description: str, camera: str):
+        self.plan = plan
+        self.description = description
+        self.observation = observation
+        self.generator = torch.Generator().manual_seed(plan.sample_seed)
+        self.video = [observation["pixels"][camera]]
+        self.pixels: dict[str, list] = {c: [] for c in CAMERAS}
+        self.observations: dict[str, list] = {k: [] for k in OBS_KEYS}
+        self.tokens, self.log_probs, self.executed = [], [], []
+        self.success, self.progress, self.done = False, 0.0, False
 
-    def env(self, task: str) -> gym.Env:
-        if task not in self._envs:
-            kwargs = {"image_size": self.image_size}
-            if self.max_episode_steps is not None:
-                kwargs["max_episode_steps"] = self.max_episode_steps
-            self._envs[task] = gym.make(TASKS[task].gym_id(), **kwargs)
-        return self._envs[task]
+    def record_decision(self, tokens: np.ndarray, log_probs: np.ndarray) -> None:
+        for c in CAMERAS:
+            self.pixels[c].append(self.observation["pixels"][c])
+        for k in OBS_KEYS:
+            self.observations[k].append(self.observation[k])
+        self.tokens.append(tokens)
+        self.log_probs.append(log_probs)
 
-    def policy(self, policy_dir: str):
-        if policy_dir != self._policy_dir:
-            self._loaded = load_policy(policy_dir)
-            self._policy_dir = policy_dir
-        return self._loaded
-
-    @torch.no_grad()
-    def run(self, plan: RolloutPlan) -> Rollout:
-        policy, preprocessor, postprocessor = self.policy(plan.policy_dir)
-        config = policy.config
-        env = self.env(plan.task)
-        obs, info = env.reset(seed=plan.env_seed)
-        description = env.unwrapped.task_description
-        generator = torch.Generator().manual_seed(plan.sample_seed)
-        video = [obs["pixels"][self.video_camera]]
-        pixels: dict[str, list] = {camera: [] for camera in CAMERAS}
-        observations: dict[str, list] = {key: [] for key in OBS_KEYS}
-        tokens, log_probs, executed = [], [], []
-        done = False
-        while not done:
-            for camera in CAMERAS:
-                pixels[camera].append(obs["pixels"][camera])
-            for key in OBS_KEYS:
-                observations[key].append(obs[key])
-            batch = preprocessor(
-                observation_batch(
-                    {c: obs["pixels"][c][None] for c in CAMERAS},
-                    {k: obs[k][None] for k in OBS_KEYS},
-                    [description],
-                )
-            )
-            chunk_tokens, chunk_log_probs = policy.sample_tokens(batch, plan.temperature, generator)
-            actions = postprocessor(tokens_to_action(chunk_tokens, config.n_bins))[0].numpy()
-            tokens.append(chunk_tokens[0].numpy())
-            log_probs.append(chunk_log_probs[0].numpy())
-            steps = 0
-            for action in actions[: config.n_action_steps]:
-                obs, _, terminated, truncated, info = env.step(action)
-                video.append(obs["pixels"][self.video_camera])
-                steps += 1
-                if terminated or truncated:
-                    done = True
-                    break
-            executed.append(steps)
+    def finish(self) -> Rollout:
         return Rollout(
-            plan=plan,
-            task_description=description,
-            success=bool(info["is_success"]),
-            length=len(video) - 1,
-            final_progress=float(info["progress"]),
-            video=np.stack(video),
-            pixels={c: np.stack(v) for c, v in pixels.items()},
-            observations={k: np.stack(v).astype(np.float32) for k, v in observations.items()},
-            tokens=np.stack(tokens).astype(np.int64),
-            log_probs=np.stack(log_probs).astype(np.float32),
-            executed=np.asarray(executed, dtype=np.int64),
+            plan=self.plan,
+            task_description=self.description,
+            success=self.success,
+            length=len(self.video) - 1,
+            final_progress=self.progress,
+            video=np.stack(self.video),
+            pixels={c: np.stack(v) for c, v in self.pixels.items()},
+            observations={k: np.stack(v).astype(np.float32) for k, v in self.observations.items()},
+            tokens=np.stack(self.tokens).astype(np.int64),
+            log_probs=np.stack(self.log_probs).astype(np.float32),
+            executed=np.asarray(self.executed, dtype=np.int64),
         )
 
-    def close(self) -> None:
-        for env in self._envs.values():
-            env.close()
-        self._envs.clear()
 
-
-_worker: RolloutWorker | None = None
-
-
-def _init_worker(image_size: int, max_episode_steps: int | None, video_camera: str) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the main process decides how to stop
-    torch.set_num_threads(1)
-    global _worker
-    _worker = RolloutWorker(image_size, max_episode_steps, video_camera)
-
-
-def _run_in_worker(plan: RolloutPlan) -> Rollout:
-    return _worker.run(plan)
-
-
-class RolloutPool:
-    """`num_workers` spawned simulation processes (0 = run in this process), kept across rounds."""
-
-    def __init__(
-        self,
-        num_workers: int,
-        image_size: int,
-        max_episode_steps: int | None = None,
-        video_camera: str = "front",
-    ):
-        if video_camera not in CAMERAS:
-            raise ValueError(f"video camera {video_camera!r} is not one of {CAMERAS}")
-        self.num_workers = num_workers
-        args = (image_size, max_episode_steps, video_camera)
-        if num_workers == 0:
-            self._local = RolloutWorker(*args)
-            self._pool = None
-        else:
-            # spawn, not fork: each worker opens its own EGL context.
-            self._pool = ProcessPoolExecutor(
-                num_workers,
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_worker,
-                initargs=args,
+@torch.no_grad()
+def collect_rollouts(
+    plans: list[RolloutPlan],
+    sim: SimPool,
+    policy,
+    preprocessor,
+    postprocessor,
+    temperature: float,
+    video_camera: str = "front",
+) -> list[Rollout]:
+    """Run every plan to the end of its episode; rollouts in plan order."""
+    policy.eval()
+    config = policy.config
+    starts = sim.reset([(slot, p.task, p.env_seed) for slot, p in enumerate(plans)])
+    running = [
+        _InProgress(plan, obs, description, video_camera)
+        for plan, (obs, description) in zip(plans, starts, strict=True)
+    ]
+    while active := [slot for slot, r in enumerate(running) if not r.done]:
+        batch = preprocessor(
+            observation_batch(
+                {
+                    c: np.stack([running[s].observation["pixels"][c] for s in active])
+                    for c in CAMERAS
+                },
+                {k: np.stack([running[s].observation[k] for s in active]) for k in OBS_KEYS},
+                [running[s].description for s in active],
             )
-
-    def run(self, plans: list[RolloutPlan]) -> list[Rollout]:
-        """Rollouts in plan order."""
-        if self._pool is None:
-            threads = torch.get_num_threads()
-            torch.set_num_threads(1)  # same numerics as the single-threaded workers
-            try:
-                return [self._local.run(plan) for plan in plans]
-            finally:
-                torch.set_num_threads(threads)
-        return list(self._pool.map(_run_in_worker, plans))
-
-    def close(self) -> None:
-        if self._pool is None:
-            self._local.close()
-        else:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+        )
+        tokens, log_probs = policy.sample_tokens(
+            batch, temperature, [running[s].generator for s in active]
+        )
+        actions = postprocessor(tokens_to_action(tokens, config.n_bins)).numpy()
+        for row, slot in enumerate(active):
+            running[slot].record_decision(tokens[row].numpy(), log_probs[row].numpy())
+        results = sim.step(
+            [(slot, actions[row, : config.n_action_steps]) for row, slot in enumerate(active)]
+        )
+        for slot, result in zip(active, results, strict=True):
+            r = running[slot]
+            r.observation = result.observation
+            r.video.extend(result.frames)
+            r.executed.append(result.executed)
+            r.done, r.success, r.progress = result.done, result.success, result.progress
+    return [r.finish() for r in running]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 import zlib
 from collections import deque
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -166,18 +167,30 @@ class SRPOTokensPolicy(PreTrainedPolicy):
         self,
         batch: dict[str, Tensor],
         temperature: float,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | Sequence[torch.Generator] | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Tokens (B, chunk, dim) drawn at `temperature` (0 = argmax) and their log-probs.
 
-        The log-probs are under the distribution sampled from (temperature 1 when greedy).
+        `generator` may be one generator per sample, so each sample's draws depend on its own
+        seed only. The log-probs are under the distribution sampled from (T = 1 when greedy).
         """
         log_dist = self.log_distribution(batch, temperature if temperature > 0 else 1.0)
-        if temperature > 0:
+        if temperature <= 0:
+            tokens = log_dist.argmax(dim=-1)
+        elif generator is None or isinstance(generator, torch.Generator):
             flat = log_dist.exp().reshape(-1, self.config.n_bins)
             tokens = torch.multinomial(flat, 1, generator=generator).view(log_dist.shape[:-1])
         else:
-            tokens = log_dist.argmax(dim=-1)
+            if len(generator) != len(log_dist):
+                raise ValueError(f"{len(generator)} generators for a batch of {len(log_dist)}")
+            tokens = torch.stack(
+                [
+                    torch.multinomial(
+                        row.exp().reshape(-1, self.config.n_bins), 1, generator=g
+                    ).view(row.shape[:-1])
+                    for row, g in zip(log_dist, generator, strict=True)
+                ]
+            )
         return tokens, log_dist.gather(-1, tokens.unsqueeze(-1)).squeeze(-1)
 
     def forward(

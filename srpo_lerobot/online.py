@@ -1,0 +1,561 @@
+"""srpo-online: online SRPO (or plain GRPO) post-training of a token policy in the sim.
+
+    python -m srpo_lerobot.online --policy.path=CKPT/pretrained_model --task=put_apple \
+        --encoder.type=world_model --encoder.path=WM --output_dir=OUT --seed=0
+    python -m srpo_lerobot.online ... --resume=true       # same flags: continue after the last round
+    python -m srpo_lerobot.online ... --reward=binary     # plain GRPO, same loop
+
+Each round: (1) G rollouts from each of the round's initial states, in parallel workers, each
+with its own video; (2) rewards: successes 1.0, failures alpha * sigmoid(z) from their distance
+to the batch's success clusters (the progress model's encoder and clustering); (3) advantages
+standardised within each group, groups outside the success band skipped; (4) one pass of the
+clipped surrogate (asymmetric clip) + beta * KL to the frozen starting policy over the kept
+rollouts' action tokens; (5) a checkpoint and a log entry. Round r samples with the checkpoint of
+round r - 1 and every seed derives from (--seed, round, group, sample): a resumed run equals an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from lerobot.configs import PreTrainedConfig, parser
+from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
+from tqdm import tqdm
+
+from sim_xarm7.model import CAMERAS
+from sim_xarm7.recording import resolve_tasks
+from srpo_lerobot.clusters import ClusterConfig
+from srpo_lerobot.encoders import EncoderConfig, make_encoder
+from srpo_lerobot.encoders.world_model import WorldModelConfig
+from srpo_lerobot.grpo import (
+    categorical_kl,
+    clipped_surrogate,
+    group_advantages,
+    groups_in_success_band,
+)
+from srpo_lerobot.rollouts import (
+    OBS_KEYS,
+    Rollout,
+    RolloutPlan,
+    collect_rollouts,
+    load_policy,
+    observation_batch,
+)
+from srpo_lerobot.sim_workers import SimPool
+from srpo_lerobot.trajectory_rewards import REWARDS, trajectory_rewards
+
+logger = logging.getLogger(__name__)
+
+ROUNDS_DIR = "rounds"
+LAST_LINK = "last"
+POLICY_DIR = "pretrained_model"
+TRAINING_STATE = "training_state.pt"
+LOG_FILE = "log.json"
+CONFIG_FILE = "online_config.json"
+# Flags that may change between a run and its resumption (they do not change the results).
+RESUMABLE_CHANGES = ("rounds", "num_workers", "num_threads", "resume")
+
+
+@dataclass
+class OnlineConfig:
+    # A task name, comma-separated names, or `all`.
+    task: str = "put_apple"
+    # The starting policy: --policy.path=DIR (a `pretrained_model` folder written by srpo-train).
+    policy: PreTrainedConfig | None = None
+    output_dir: Path | None = None
+    seed: int = 0
+    rounds: int = 20
+    # Rollouts per initial state (the GRPO group).
+    group_size: int = 8
+    # Initial states (groups) per task and round, drawn from a pool of `initial_states` per task.
+    groups_per_round: int = 4
+    initial_states: int = 8
+    # srpo: failures get alpha * sigmoid(z) from the success clusters; binary: plain GRPO.
+    reward: str = "srpo"
+    alpha: float = 0.8
+    # The progress model's video encoder (world_model needs --encoder.path=CHECKPOINT).
+    encoder: EncoderConfig = field(default_factory=WorldModelConfig)
+    clusters: ClusterConfig = field(default_factory=ClusterConfig)
+    # Skip groups whose success rate is outside [min_group_success, max_group_success] (the
+    # reference code does; with binary rewards such groups have zero advantage anyway).
+    filter_groups: bool = True
+    min_group_success: float = 0.1
+    max_group_success: float = 0.9
+    # Sampling temperature of the rollouts; log-probs and KL use the same temperature.
+    temperature: float = 1.6
+    clip_low: float = 0.2
+    clip_high: float = 0.28
+    # Weight of KL(pi || pi_ref) to the frozen starting policy.
+    kl_coef: float = 0.01
+    lr: float = 1e-4
+    epochs: int = 1
+    # Policy decisions (observation + action chunk) per gradient step.
+    minibatch_size: int = 64
+    grad_clip_norm: float = 1.0
+    # Simulation processes (0 = simulate in this process).
+    num_workers: int = 2
+    # Episode step limit; None keeps each task's own limit.
+    max_episode_steps: int | None = None
+    # Camera whose video is embedded for the reward.
+    video_camera: str = "front"
+    # Camera size when the policy reads no camera (otherwise the policy's image size is used).
+    image_size: int = 96
+    # torch threads of the main process (more than the free cores slows everything down).
+    num_threads: int = 1
+    resume: bool = False
+
+    def __post_init__(self) -> None:
+        policy_path = parser.get_path_arg("policy")
+        if policy_path:
+            cli_overrides = parser.get_cli_overrides("policy") or []
+            self.policy = PreTrainedConfig.from_pretrained(policy_path, cli_overrides=cli_overrides)
+            self.policy.pretrained_path = Path(policy_path)
+
+    @classmethod
+    def __get_path_fields__(cls) -> list[str]:
+        return ["policy"]
+
+    def validate(self) -> tuple[str, ...]:
+        """Reject bad flags before anything runs; returns the tasks."""
+        if self.policy is None or self.policy.pretrained_path is None:
+            raise ValueError(
+                "--policy.path=DIR is required (a srpo_tokens `pretrained_model` folder)"
+            )
+        if self.output_dir is None:
+            raise ValueError(
+                "--output_dir is required (checkpoints and the per-round log go there)"
+            )
+        if self.reward not in REWARDS:
+            raise ValueError(f"--reward={self.reward!r} is not one of {REWARDS}")
+        if not 0 <= self.alpha <= 1:
+            raise ValueError(f"--alpha={self.alpha} must be in [0, 1]")
+        if self.group_size < 2:
+            raise ValueError(f"--group_size={self.group_size}: a group needs >= 2 rollouts")
+        if not 1 <= self.groups_per_round <= self.initial_states:
+            raise ValueError(
+                f"need 1 <= --groups_per_round ({self.groups_per_round}) <= --initial_states "
+                f"({self.initial_states})"
+            )
+        if self.temperature <= 0:
+            raise ValueError(f"--temperature={self.temperature} must be > 0 (rollouts sample)")
+        if self.rounds < 1 or self.epochs < 1 or self.minibatch_size < 1:
+            raise ValueError("--rounds, --epochs and --minibatch_size must be >= 1")
+        if self.num_workers < 0:
+            raise ValueError(f"--num_workers={self.num_workers} must be >= 0")
+        groups_in_success_band(
+            np.zeros(1), np.zeros(1), self.min_group_success, self.max_group_success
+        )
+        return tuple(t for part in self.task.split(",") for t in resolve_tasks(part.strip()))
+
+    def recipe(self) -> dict:
+        """Everything that decides the results, to check a resumed run against."""
+        out = {
+            k: v
+            for k, v in vars(self).items()
+            if k not in ("policy", "encoder", "clusters", "output_dir")
+        }
+        out["policy_path"] = str(self.policy.pretrained_path)
+        out["encoder"] = {"type": self.encoder.type, **asdict(self.encoder)}
+        out["clusters"] = asdict(self.clusters)
+        return out
+
+
+def env_image_size(policy_config: PreTrainedConfig, default: int) -> int:
+    """Refuse a policy whose inputs or actions do not fit the sim; returns the camera size."""
+    action = policy_config.output_features.get(ACTION)
+    env_action = (8,)
+    if action is None or tuple(action.shape) != env_action:
+        shape = None if action is None else tuple(action.shape)
+        raise ValueError(
+            f"The checkpoint's action space {shape} does not match the sim's {env_action} "
+            "(7 joint targets + gripper); train the policy on a sim_xarm7 dataset."
+        )
+    state = policy_config.input_features.get(OBS_STATE)
+    if state is not None and tuple(state.shape) != (8,):
+        raise ValueError(
+            f"The checkpoint's observation.state {tuple(state.shape)} does not match the sim's (8,)"
+        )
+    sizes = set()
+    for key, feature in policy_config.image_features.items():
+        camera = key.removeprefix(f"{OBS_IMAGES}.")
+        if camera not in CAMERAS:
+            raise ValueError(f"The checkpoint reads camera {key!r}; the sim has {CAMERAS}")
+        _, height, width = feature.shape
+        if height != width:
+            raise ValueError(f"The sim renders square images; {key} is {height}x{width}")
+        sizes.add(height)
+    if len(sizes) > 1:
+        raise ValueError(f"The sim renders one image size; the checkpoint's cameras use {sizes}")
+    return sizes.pop() if sizes else default
+
+
+def initial_state_pool(seed: int, task_index: int, size: int) -> list[int]:
+    """The env seeds (initial layouts) a task's groups start from."""
+    rng = np.random.default_rng([seed, task_index, 0x5EED])
+    return [int(s) for s in rng.integers(0, 2**31 - 1, size=size)]
+
+
+def plan_round(cfg: OnlineConfig, tasks: tuple[str, ...], round_index: int) -> list[RolloutPlan]:
+    """Group g of the round = one initial state of one task; G rollouts each, own sampling seeds."""
+    plans = []
+    rng = np.random.default_rng([cfg.seed, round_index])
+    for task_index, task in enumerate(tasks):
+        pool = initial_state_pool(cfg.seed, task_index, cfg.initial_states)
+        chosen = rng.choice(len(pool), size=cfg.groups_per_round, replace=False)
+        for slot, state in enumerate(sorted(chosen)):
+            group = task_index * cfg.groups_per_round + slot
+            for sample in range(cfg.group_size):
+                sample_seed = int(
+                    np.random.default_rng([cfg.seed, round_index, group, sample]).integers(2**31)
+                )
+                plans.append(
+                    RolloutPlan(
+                        round=round_index,
+                        group=group,
+                        sample=sample,
+                        task=task,
+                        env_seed=pool[state],
+                        sample_seed=sample_seed,
+                    )
+                )
+    return plans
+
+
+def score_rollouts(cfg: OnlineConfig, rollouts: list[Rollout], encoder) -> tuple[np.ndarray, dict]:
+    """Rewards (N,) per rollout, one video embedding each; clusters and notes per task."""
+    rewards = np.zeros(len(rollouts))
+    clusters, notes = {}, []
+    for task in sorted({r.plan.task for r in rollouts}):
+        members = [i for i, r in enumerate(rollouts) if r.plan.task == task]
+        success = np.array([rollouts[i].success for i in members])
+        if cfg.reward == "srpo":
+            embeddings = np.stack([encoder.clip_embedding(rollouts[i].video) for i in members])
+        else:
+            embeddings = np.zeros((len(members), 1))
+        metric = encoder.metric if encoder else "l2"
+        result = trajectory_rewards(
+            embeddings, success, cfg.reward, cfg.alpha, metric, cfg.clusters
+        )
+        rewards[members] = result.rewards
+        clusters[task] = result.n_clusters
+        if result.note:
+            notes.append(f"{task}: {result.note}")
+            logger.warning("Round %d, %s: %s", rollouts[0].plan.round, task, result.note)
+    return rewards, {"clusters": clusters, "notes": notes}
+
+
+@dataclass
+class DecisionBatch:
+    """Every policy decision of the kept rollouts, flattened, with its rollout's advantage."""
+
+    pixels: dict[str, np.ndarray]
+    observations: dict[str, np.ndarray]
+    tasks: list[str]
+    tokens: torch.Tensor  # (M, chunk, dim)
+    old_log_probs: torch.Tensor  # (M, chunk, dim)
+    mask: torch.Tensor  # (M, chunk, dim): tokens of executed actions
+    advantages: torch.Tensor  # (M, 1, 1)
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    @classmethod
+    def gather(cls, rollouts: list[Rollout], advantages: np.ndarray) -> DecisionBatch:
+        tokens = torch.from_numpy(np.concatenate([r.tokens for r in rollouts]))
+        chunk = tokens.shape[1]
+        executed = torch.from_numpy(np.concatenate([r.executed for r in rollouts]))
+        step_mask = torch.arange(chunk)[None, :] < executed[:, None]
+        per_decision = np.concatenate(
+            [
+                np.full(len(r.tokens), a, dtype=np.float32)
+                for r, a in zip(rollouts, advantages, strict=True)
+            ]
+        )
+        return cls(
+            pixels={c: np.concatenate([r.pixels[c] for r in rollouts]) for c in CAMERAS},
+            observations={
+                k: np.concatenate([r.observations[k] for r in rollouts]) for k in OBS_KEYS
+            },
+            tasks=[r.task_description for r in rollouts for _ in range(len(r.tokens))],
+            tokens=tokens,
+            old_log_probs=torch.from_numpy(np.concatenate([r.log_probs for r in rollouts])),
+            mask=step_mask[..., None].expand_as(tokens),
+            advantages=torch.from_numpy(per_decision)[:, None, None],
+        )
+
+    def select(self, index: torch.Tensor) -> tuple[dict, dict[str, torch.Tensor]]:
+        """Raw observation batch and the training tensors of the decisions `index`."""
+        i = index.numpy()
+        observation = observation_batch(
+            {c: v[i] for c, v in self.pixels.items()},
+            {k: v[i] for k, v in self.observations.items()},
+            [self.tasks[j] for j in i],
+        )
+        tensors = {
+            "tokens": self.tokens[index],
+            "old_log_probs": self.old_log_probs[index],
+            "mask": self.mask[index],
+            "advantages": self.advantages[index],
+        }
+        return observation, tensors
+
+
+def update_policy(
+    cfg: OnlineConfig,
+    policy,
+    reference,
+    preprocessor,
+    optimizer: torch.optim.Optimizer,
+    decisions: DecisionBatch,
+    round_index: int,
+) -> dict:
+    """Clipped surrogate + kl_coef * KL(pi || pi_ref) over the decisions, minibatched."""
+    generator = torch.Generator().manual_seed(
+        int(np.random.default_rng([cfg.seed, round_index, 1]).integers(2**31))
+    )
+    stats = {"policy_loss": [], "kl": [], "clip_fraction": []}
+    policy.train()
+    for _ in range(cfg.epochs):
+        order = torch.randperm(len(decisions), generator=generator)
+        for start in range(0, len(order), cfg.minibatch_size):
+            observation, t = decisions.select(order[start : start + cfg.minibatch_size])
+            batch = preprocessor(observation)
+            log_probs, log_dist = policy.token_log_probs(batch, t["tokens"], cfg.temperature)
+            with torch.no_grad():
+                reference_log_dist = reference.log_distribution(batch, cfg.temperature)
+            surrogate, clip_fraction = clipped_surrogate(
+                log_probs,
+                t["old_log_probs"],
+                t["advantages"],
+                t["mask"],
+                cfg.clip_low,
+                cfg.clip_high,
+            )
+            kl = categorical_kl(log_dist, reference_log_dist, t["mask"])
+            loss = surrogate + cfg.kl_coef * kl
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip_norm)
+            optimizer.step()
+            stats["policy_loss"].append(surrogate.item())
+            stats["kl"].append(kl.item())
+            stats["clip_fraction"].append(clip_fraction.item())
+    policy.eval()
+    return {k: float(np.mean(v)) for k, v in stats.items()}
+
+
+def _atomic_json(path: Path, payload) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2))
+    os.replace(tmp, path)
+
+
+def save_round(
+    out: Path, round_index: int, policy, preprocessor, postprocessor, optimizer, entry: dict
+) -> Path:
+    """Write the round's checkpoint into a temp folder, rename it, repoint `last`."""
+    rounds = out / ROUNDS_DIR
+    final = rounds / f"round_{round_index:04d}"
+    tmp = rounds / f".round_{round_index:04d}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / POLICY_DIR).mkdir(parents=True)
+    policy.save_pretrained(tmp / POLICY_DIR)
+    preprocessor.save_pretrained(tmp / POLICY_DIR)
+    postprocessor.save_pretrained(tmp / POLICY_DIR)
+    torch.save({"round": round_index, "optimizer": optimizer.state_dict()}, tmp / TRAINING_STATE)
+    _atomic_json(tmp / "round.json", entry)
+    shutil.rmtree(final, ignore_errors=True)
+    os.replace(tmp, final)
+    link = rounds / f".{LAST_LINK}.tmp"
+    link.unlink(missing_ok=True)
+    link.symlink_to(final.name)
+    os.replace(link, rounds / LAST_LINK)
+    return final
+
+
+def prepare_output(cfg: OnlineConfig) -> tuple[int, list[dict], Path | None]:
+    """Fresh run: refuse an existing run. Resume: check the recipe, return where to go on."""
+    out = Path(cfg.output_dir)
+    stored = out / CONFIG_FILE
+    if not cfg.resume:
+        if stored.exists():
+            raise FileExistsError(
+                f"{out} already holds an srpo-online run; pass --resume=true to continue it or "
+                "choose a new --output_dir"
+            )
+        out.mkdir(parents=True, exist_ok=True)
+        _atomic_json(stored, cfg.recipe())
+        return 0, [], None
+    if not stored.exists():
+        raise FileNotFoundError(f"--resume=true but {stored} does not exist: nothing to resume")
+    previous = json.loads(stored.read_text())
+    current = json.loads(json.dumps(cfg.recipe()))
+    changed = sorted(
+        k
+        for k in set(previous) | set(current)
+        if k not in RESUMABLE_CHANGES and previous.get(k) != current.get(k)
+    )
+    if changed:
+        raise ValueError(
+            f"--resume=true with different settings than the stored run ({', '.join(changed)}); "
+            f"use the same flags as the run in {out}, or a new --output_dir"
+        )
+    last = out / ROUNDS_DIR / LAST_LINK
+    if not last.exists():
+        return 0, [], None
+    state = torch.load(last.resolve() / TRAINING_STATE, weights_only=False)
+    log = json.loads((out / LOG_FILE).read_text())[: state["round"] + 1]
+    return state["round"] + 1, log, last.resolve()
+
+
+def round_entry(rollouts: list[Rollout], rewards: np.ndarray, kept: np.ndarray) -> dict:
+    success = np.array([r.success for r in rollouts])
+    tasks = sorted({r.plan.task for r in rollouts})
+    groups = np.array([r.plan.group for r in rollouts])
+    return {
+        "success_rate": float(success.mean()),
+        "success_rate_by_task": {
+            t: float(np.mean([r.success for r in rollouts if r.plan.task == t])) for t in tasks
+        },
+        "reward_mean": float(rewards.mean()),
+        "reward_std": float(rewards.std()),
+        "failure_reward_mean": float(rewards[~success].mean()) if (~success).any() else None,
+        "rollouts": len(rollouts),
+        "groups": len(np.unique(groups)),
+        "groups_kept": len(np.unique(groups[kept])),
+        "episode_length_mean": float(np.mean([r.length for r in rollouts])),
+        "final_sim_progress_mean": float(np.mean([r.final_progress for r in rollouts])),
+    }
+
+
+def run_round(
+    cfg: OnlineConfig,
+    tasks,
+    round_index: int,
+    sim: SimPool,
+    policy,
+    reference,
+    processors,
+    optimizer,
+    encoder,
+) -> dict:
+    """One round: rollouts, rewards, advantages, update; returns its log entry (no checkpoint)."""
+    preprocessor, postprocessor = processors
+    began = time.perf_counter()
+    plans = plan_round(cfg, tasks, round_index)
+    rollouts = collect_rollouts(
+        plans, sim, policy, preprocessor, postprocessor, cfg.temperature, cfg.video_camera
+    )
+    rollout_s = time.perf_counter() - began
+
+    began = time.perf_counter()
+    rewards, found = score_rollouts(cfg, rollouts, encoder)
+    success = np.array([r.success for r in rollouts])
+    groups = np.array([r.plan.group for r in rollouts])
+    advantages = group_advantages(rewards, groups)
+    kept = np.ones(len(rollouts), dtype=bool)
+    if cfg.filter_groups:
+        kept = groups_in_success_band(success, groups, cfg.min_group_success, cfg.max_group_success)
+    reward_s = time.perf_counter() - began
+
+    began = time.perf_counter()
+    if kept.any():
+        decisions = DecisionBatch.gather(
+            [r for r, k in zip(rollouts, kept, strict=True) if k], advantages[kept]
+        )
+        update = update_policy(
+            cfg, policy, reference, preprocessor, optimizer, decisions, round_index
+        )
+        update["decisions"] = len(decisions)
+    else:
+        update = {"policy_loss": None, "kl": None, "clip_fraction": None, "decisions": 0}
+        found["notes"].append("no group inside the success band: no update")
+    update_s = time.perf_counter() - began
+    return {
+        "round": round_index,
+        **round_entry(rollouts, rewards, kept),
+        **found,
+        **update,
+        "timings_s": {"rollout": rollout_s, "reward": reward_s, "update": update_s},
+    }
+
+
+def run_online(cfg: OnlineConfig) -> list[dict]:
+    """Run (or resume) the rounds; returns the per-round log."""
+    tasks = cfg.validate()
+    image_size = env_image_size(cfg.policy, cfg.image_size)
+    out = Path(cfg.output_dir)
+    start_round, log, resume_from = prepare_output(cfg)
+    # Workers are forked first, before this process renders or runs torch.
+    sim = SimPool(cfg.num_workers, image_size, cfg.max_episode_steps, cfg.video_camera)
+    try:
+        torch.set_num_threads(cfg.num_threads)
+        start_path = Path(cfg.policy.pretrained_path)
+        reference, preprocessor, postprocessor = load_policy(start_path)
+        if not hasattr(reference, "token_log_probs"):
+            raise ValueError(
+                "srpo-online needs a policy with exact token log-probabilities (srpo_tokens); "
+                f"{start_path} is a {reference.config.type!r} policy"
+            )
+        reference.requires_grad_(False)
+        encoder = make_encoder(cfg.encoder, seed=cfg.seed) if cfg.reward == "srpo" else None
+        policy, _, _ = load_policy(resume_from / POLICY_DIR if resume_from else start_path)
+        optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=0.0)
+        if resume_from:
+            state = torch.load(resume_from / TRAINING_STATE, weights_only=False)
+            optimizer.load_state_dict(state["optimizer"])
+            logger.info("Resuming %s after round %d", out, start_round - 1)
+        bar = tqdm(
+            range(start_round, cfg.rounds),
+            desc=f"srpo-online ({cfg.reward})",
+            unit="round",
+            initial=start_round,
+            total=cfg.rounds,
+        )
+        for round_index in bar:
+            entry = run_round(
+                cfg,
+                tasks,
+                round_index,
+                sim,
+                policy,
+                reference,
+                (preprocessor, postprocessor),
+                optimizer,
+                encoder,
+            )
+            began = time.perf_counter()
+            save_round(out, round_index, policy, preprocessor, postprocessor, optimizer, entry)
+            entry["timings_s"]["checkpoint"] = time.perf_counter() - began
+            log.append(entry)
+            _atomic_json(out / LOG_FILE, log)
+            bar.set_postfix(success=f"{entry['success_rate']:.2f}", kept=entry["groups_kept"])
+    finally:
+        sim.close()
+    return log
+
+
+@parser.wrap()
+def main(cfg: OnlineConfig) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        log = run_online(cfg)
+    except (ValueError, FileExistsError, FileNotFoundError) as err:
+        print(f"srpo-online: error: {err}", file=sys.stderr)
+        sys.exit(2)
+    last = log[-1] if log else {}
+    print(f"{len(log)} rounds -> {cfg.output_dir}; last success rate {last.get('success_rate')}")
+
+
+if __name__ == "__main__":
+    main()
