@@ -268,7 +268,19 @@ def run_srpo_train(args: list[str]) -> None:
         sys.argv = saved_argv
 
 
-def train(cfg: SRPORetrainConfig, previous: Path, dataset: Path, output_dir: Path) -> Path:
+def training_episodes(previous: Path, previous_dataset: Path, dataset: Path) -> str:
+    """The --dataset.episodes of the continued run: the episodes the previous run trained on
+    (all, or its subset, which keeps its indices in the merged set) plus every appended one."""
+    episodes = json.loads((previous / TRAIN_CONFIG_NAME).read_text())["dataset"]["episodes"]
+    if episodes is None:
+        return "null"
+    start, stop = (dataset_summary(d)["episodes"] for d in (previous_dataset, dataset))
+    return "[" + ",".join(map(str, [*episodes, *range(start, stop)])) + "]"
+
+
+def train(
+    cfg: SRPORetrainConfig, previous: Path, previous_dataset: Path, dataset: Path, output_dir: Path
+) -> Path:
     """Continue the srpo-train run of `previous` on `dataset` for `cfg.steps` more steps."""
     target_step = training_step(previous) + cfg.steps
     checkpoint = output_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
@@ -280,7 +292,7 @@ def train(cfg: SRPORetrainConfig, previous: Path, dataset: Path, output_dir: Pat
         "--resume=true",
         f"--dataset.root={dataset}",
         f"--dataset.repo_id=local/{dataset.parent.name}",
-        "--dataset.episodes=null",
+        f"--dataset.episodes={training_episodes(previous, previous_dataset, dataset)}",
         f"--progress_path={dataset / PROGRESS_FILE}",
         f"--steps={target_step}",
         f"--output_dir={output_dir}",
@@ -398,7 +410,7 @@ def retrain(cfg: SRPORetrainConfig) -> list[dict[str, Any]]:
         merge([previous_dataset, *sources], dataset)
     logger.info("round %d: scoring %s", round_index, dataset)
     score(cfg, dataset)
-    checkpoint = train(cfg, previous_checkpoint, dataset, round_dir / "train")
+    checkpoint = train(cfg, previous_checkpoint, previous_dataset, dataset, round_dir / "train")
     eval_dir = round_dir / "eval"
     eval_info = run_eval(cfg, checkpoint, eval_dir)
     added = [str(s) for s in sources]

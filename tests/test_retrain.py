@@ -108,6 +108,7 @@ def first_run(tmp_path_factory) -> tuple[Path, Path, Path]:
             monkeypatch,
             train_module,
             f"--dataset.root={base}",
+            "--dataset.episodes=[0]",  # a subset: later rounds keep it and add the new episodes
             *TINY_ACT,
             f"--steps={STEPS}",
             f"--output_dir={work / 'train'}",
@@ -156,6 +157,7 @@ def test_rounds_merge_rescore_resume_and_keep_a_history(first_run, tmp_path, mon
     train_config = json.loads((new_checkpoint / "train_config.json").read_text())
     assert train_config["dataset"]["root"] == str(merged)
     assert train_config["progress_path"] == str(merged / PROGRESS_FILE)
+    assert train_config["dataset"]["episodes"] == [0, 2]
     for row in rounds:
         evaluation = json.loads(Path(row["eval"]["eval_info"]).read_text())["aggregated"]
         assert row["eval"]["successes"] == evaluation["successes"]
@@ -186,6 +188,8 @@ def test_rounds_merge_rescore_resume_and_keep_a_history(first_run, tmp_path, mon
     assert [r["round"] for r in rounds] == [0, 1, 2]
     assert rounds[2]["dataset"]["episodes"] == 5 and rounds[2]["episodes_added"] == 2
     assert rounds[2]["train_step"] == 3 * STEPS
+    train_config = json.loads((Path(rounds[2]["checkpoint"]) / "train_config.json").read_text())
+    assert train_config["dataset"]["episodes"] == [0, 2, 3, 4]
     assert {root: tree_digest(root) for root in inputs} == inputs  # no input modified
 
     with pytest.raises(SystemExit, match="already appended in round 2"):
