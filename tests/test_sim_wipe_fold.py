@@ -65,9 +65,17 @@ def test_reset_is_seeded_and_randomises_the_layout(envs, name):
     assert np.all(state[task_values:] == 0)  # zero-padded to the shared size
 
 
+@pytest.fixture(scope="module")
+def clean_runs(envs):
+    """20 seeded clean episodes per task, shared by the tests that need them."""
+    return {
+        name: [run_episode(envs[name], "clean", seed) for seed in range(20)] for name in TASK_NAMES
+    }
+
+
 @pytest.mark.parametrize("name", TASK_NAMES)
-def test_clean_expert_succeeds_in_at_least_95_percent(envs, name):
-    results = [run_episode(envs[name], "clean", seed) for seed in range(20)]
+def test_clean_expert_succeeds_in_at_least_95_percent(clean_runs, name):
+    results = clean_runs[name]
     assert sum(r["success"] for r in results) >= 19
     for r in results:
         if r["success"]:
@@ -78,12 +86,11 @@ def test_clean_expert_succeeds_in_at_least_95_percent(envs, name):
 
 @pytest.mark.parametrize("name", TASK_NAMES)
 @pytest.mark.parametrize("mode", ["pause", "regrasp"])
-def test_imperfect_successes_still_succeed_and_take_longer(envs, name, mode):
+def test_imperfect_successes_still_succeed_and_take_longer(envs, clean_runs, name, mode):
     seed = 1
-    clean_length = len(run_episode(envs[name], "clean", seed)["progress"])
     r = run_episode(envs[name], mode, seed)
     assert r["success"]
-    assert len(r["progress"]) > clean_length
+    assert len(r["progress"]) > len(clean_runs[name][seed]["progress"])
 
 
 @pytest.mark.parametrize("name", TASK_NAMES)
