@@ -31,7 +31,8 @@ class DatasetConfig:
     root: Path | None = None
     # Repo id recorded in the dataset; only used as a name, nothing is downloaded.
     repo_id: str = "local/dataset"
-    # Camera whose video is encoded.
+    # Camera whose video is encoded; several, comma-separated, are stacked on the channel axis
+    # (frames (T, H, W, 3 * cameras)), e.g. "observation.images.front,observation.images.wrist".
     camera: str = "observation.images.front"
     # Per-episode success label: a meta/episodes column, or a bool frame feature (its last frame).
     success_key: str = "success"
@@ -39,6 +40,10 @@ class DatasetConfig:
     ground_truth_key: str = "sim.progress"
     # Restrict to these episode indices (None = all).
     episodes: list[int] | None = None
+
+    @property
+    def cameras(self) -> list[str]:
+        return [c.strip() for c in self.camera.split(",") if c.strip()]
 
 
 @dataclass
@@ -76,10 +81,16 @@ def load_metadata(cfg: DatasetConfig) -> LeRobotDatasetMetadata:
             "pass --dataset.root pointing at the folder that holds meta/, data/ and videos/."
         )
     meta = LeRobotDatasetMetadata(cfg.repo_id, root=root)
-    if cfg.camera not in meta.video_keys:
+    for camera in cfg.cameras or [cfg.camera]:
+        if camera not in meta.video_keys:
+            raise DatasetError(
+                f"Camera {camera!r} is not a video feature of {root}; "
+                f"choose from {meta.video_keys} with --dataset.camera=... (comma-separated for several)"
+            )
+    shapes = {tuple(meta.features[c]["shape"]) for c in cfg.cameras}
+    if len(shapes) > 1:
         raise DatasetError(
-            f"Camera {cfg.camera!r} is not a video feature of {root}; "
-            f"choose one of {meta.video_keys} with --dataset.camera=..."
+            f"Cameras {cfg.cameras} have different image shapes {shapes}; stack only equal sizes."
         )
     return meta
 
@@ -194,9 +205,18 @@ class EpisodeReader:
             ground_truth=ground_truth,
         )
 
+    @property
+    def frame_shape(self) -> tuple[int, int, int]:
+        """Shape of one decoded frame: (H, W, 3 * number of cameras)."""
+        height, width, channels = self.meta.features[self.cfg.cameras[0]]["shape"]
+        return int(height), int(width), int(channels) * len(self.cfg.cameras)
+
     def _decode(self, ep_idx: int, timestamps: np.ndarray) -> np.ndarray:
+        frames = [self._decode_camera(ep_idx, camera, timestamps) for camera in self.cfg.cameras]
+        return frames[0] if len(frames) == 1 else np.concatenate(frames, axis=-1)
+
+    def _decode_camera(self, ep_idx: int, key: str, timestamps: np.ndarray) -> np.ndarray:
         ep = self.meta.episodes[ep_idx]
-        key = self.cfg.camera
         path = self.root / self.meta.get_video_file_path(ep_idx, key)
         if not path.is_file():
             raise DatasetError(f"Episode {ep_idx}: video {path} for {key} is missing.")

@@ -129,3 +129,25 @@ def test_interrupted_fit_resumes_to_the_same_weights(checkpoint, reader, tmp_pat
     assert (tmp_path / "model.safetensors").read_bytes() == (
         checkpoint / "model.safetensors"
     ).read_bytes()
+
+
+def test_stacked_cameras_are_encoded_alike_and_concatenated(reader):
+    both = EpisodeReader(
+        DatasetConfig(root=reader.root, camera="observation.images.front, observation.images.front")
+    )
+    frames = both.read(0).frames
+    assert frames.shape[1:] == (48, 48, 6) and both.frame_shape == (48, 48, 6)
+    features = make_encoder(RandomCNNConfig(), seed=0).frame_features(frames)
+    assert features.shape == (len(frames), 128)
+    np.testing.assert_array_equal(features[:, :64], features[:, 64:])
+    np.testing.assert_allclose(
+        features[:, :64],
+        make_encoder(RandomCNNConfig(), seed=0).frame_features(frames[..., :3]),
+        rtol=1e-5,
+        atol=1e-6,
+    )
+
+
+def test_unknown_camera_lists_the_available_ones(reader):
+    with pytest.raises(ValueError, match=r"observation\.images\.front"):
+        EpisodeReader(DatasetConfig(root=reader.root, camera="observation.images.top"))

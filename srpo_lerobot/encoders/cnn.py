@@ -41,9 +41,14 @@ class FrameCNN(nn.Module):
         self.head = nn.Linear(2 * w * 36, latent_dim)
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        """uint8 (B, H, W, 3) -> latents (B, latent_dim)."""
-        x = frames.permute(0, 3, 1, 2).float().div_(255.0).sub_(0.5).div_(0.25)
-        return self.head(self.features(x))
+        """uint8 (B, H, W, 3k) for k stacked cameras -> latents (B, k * latent_dim).
+
+        Each camera goes through the same weights; the cameras' latents are concatenated.
+        """
+        batch, height, width, channels = frames.shape
+        x = frames.permute(0, 3, 1, 2).reshape(batch * channels // 3, 3, height, width)
+        x = x.float().div_(255.0).sub_(0.5).div_(0.25)
+        return self.head(self.features(x)).reshape(batch, -1)
 
 
 class FrameCNNEncoder(Encoder):

@@ -63,6 +63,8 @@ class VJEPA2Encoder(Encoder):
 
     def preprocess(self, frames: np.ndarray) -> torch.Tensor:
         """uint8 (T, H, W, 3) -> normalised float (T, 3, crop, crop)."""
+        if frames.shape[-1] != 3:
+            raise ValueError("vjepa2 encodes one camera; pass a single --dataset.camera=...")
         x = (
             torch.from_numpy(np.ascontiguousarray(frames))
             .to(self.cfg.device)

@@ -89,9 +89,8 @@ def collect_frames(
     }
     indices = reader.indices
     kept = [len(range(0, lengths[i], stride)) for i in indices]
-    height, width, _ = reader.meta.features[reader.cfg.camera]["shape"]
     frames = np.lib.format.open_memmap(
-        workdir / "frames.npy", mode="w+", dtype=np.uint8, shape=(sum(kept), height, width, 3)
+        workdir / "frames.npy", mode="w+", dtype=np.uint8, shape=(sum(kept), *reader.frame_shape)
     )
     starts = np.concatenate([[0], np.cumsum(kept)]).astype(np.int64)
     for n, ep_idx in enumerate(tqdm(indices, desc="world model: decoding episodes", unit="ep")):
@@ -193,7 +192,6 @@ def fit_world_model(
                 torch.save(state, tmp)
                 os.replace(tmp, partial)
         del frames
-    height, width, _ = reader.meta.features[reader.cfg.camera]["shape"]
     record = {
         "type": "world_model",
         "config": asdict(cfg),
@@ -201,7 +199,7 @@ def fit_world_model(
         "dataset_fingerprint": fingerprint,
         "dataset_root": str(reader.root),
         "camera": reader.cfg.camera,
-        "image_shape": [height, width, 3],
+        "image_shape": list(reader.frame_shape),
         "episodes": len(reader.indices),
         "fit_seconds": time.perf_counter() - began,
         "final_losses": {
@@ -268,7 +266,7 @@ class WorldModelEncoder(FrameCNNEncoder):
             (folder / CHECKPOINT_WEIGHTS).read_bytes()
         ).hexdigest()[:16]
         if reader is not None:
-            shape = list(reader.meta.features[reader.cfg.camera]["shape"])
+            shape = list(reader.frame_shape)
             if shape != record["image_shape"]:
                 raise ValueError(
                     f"World model {folder} was fitted on {record['camera']} frames of shape {record['image_shape']}, "
