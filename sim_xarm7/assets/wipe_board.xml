@@ -4,10 +4,11 @@
   sim_xarm7.model.load_model.
 
   The board is a mocap body so the task can place it at reset. The marks are visual-only geoms
-  (no contact); the task draws an episode's dirt by making a subset of them opaque and erases a
-  mark (alpha -> 0) while the pressed eraser pad covers it. Mark cells are 3.5 cm apart, the pad
-  is 6 x 9 cm with its long side across the sweep, so a sweep along the board's x clears a
-  band about two and a half rows wide. The handle is narrow along y, the axis the fingers close on.
+  (no contact), 3.2 cm ink squares 3.5 cm apart; the task draws an episode's dirt by making a
+  subset of them opaque and erases a mark (alpha -> 0) while the pressed eraser pad covers its
+  centre. The pad is 6 x 9 cm with its long side across the sweep, so a sweep along the board's
+  x clears a band about two and a half rows wide. The eraser handle is narrow along y, the axis
+  the fingers close on.
 -->
 <mujoco model="wipe_board">
   <default>
@@ -15,7 +16,7 @@
       <geom type="box" contype="1" conaffinity="3" condim="3" friction="0.3 0.005 0.0001"
         rgba="0.96 0.96 0.97 1"/>
       <default class="whiteboard_mark">
-        <geom type="cylinder" size="0.011 0.0004" contype="0" conaffinity="0" group="1"
+        <geom type="box" size="0.016 0.016 0.0004" contype="0" conaffinity="0" group="1"
           rgba="0.1 0.15 0.6 1"/>
       </default>
     </default>
