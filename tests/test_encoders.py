@@ -151,3 +151,25 @@ def test_stacked_cameras_are_encoded_alike_and_concatenated(reader):
 def test_unknown_camera_lists_the_available_ones(reader):
     with pytest.raises(ValueError, match=r"observation\.images\.front"):
         EpisodeReader(DatasetConfig(root=reader.root, camera="observation.images.top"))
+
+
+def test_refit_with_the_same_recipe_reuses_the_checkpoint(checkpoint, reader, caplog):
+    before = (checkpoint / "model.safetensors").stat().st_mtime_ns
+    with caplog.at_level(logging.INFO):
+        fit_world_model(
+            WorldModelConfig(steps=40, batch_pairs=16, checkpoint_every=20),
+            reader,
+            checkpoint,
+            seed=0,
+        )
+    assert "Reusing the world model" in caplog.text
+    assert (checkpoint / "model.safetensors").stat().st_mtime_ns == before
+
+
+def test_world_model_fits_on_stacked_cameras(reader, tmp_path):
+    both = EpisodeReader(
+        DatasetConfig(root=reader.root, camera="observation.images.front,observation.images.front")
+    )
+    path = fit_world_model(WorldModelConfig(steps=3, batch_pairs=8), both, tmp_path, seed=0)
+    encoder = make_encoder(WorldModelConfig(path=str(path)), reader=both)
+    assert encoder.frame_features(both.read(0).frames).shape[1] == 128

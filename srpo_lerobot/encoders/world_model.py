@@ -108,14 +108,27 @@ def collect_frames(
 def fit_world_model(
     cfg: WorldModelConfig, reader: EpisodeReader, save_to: Path, seed: int = 0
 ) -> Path:
-    """Fit the world model on `reader`'s episodes and save a checkpoint folder at `save_to`."""
+    """Fit the world model on `reader`'s episodes and save a checkpoint folder at `save_to`.
+
+    A checkpoint already there with the same recipe (data, camera, training settings, seed) is
+    reused as is; an interrupted fit with the same recipe resumes from its training state.
+    """
     save_to = Path(save_to)
     save_to.mkdir(parents=True, exist_ok=True)
     fingerprint = dataset_fingerprint(reader.meta)
+    recipe = training_recipe(cfg, reader, seed)
+    existing = save_to / CHECKPOINT_CONFIG
+    if existing.is_file() and (save_to / CHECKPOINT_WEIGHTS).is_file():
+        if json.loads(existing.read_text()).get("recipe") == recipe:
+            logger.info(
+                "Reusing the world model in %s (same data, camera, settings and seed)", save_to
+            )
+            return save_to
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     encoder = FrameCNN(cfg.width, cfg.latent_dim).to(cfg.device)
-    predictor = LatentPredictor(cfg.latent_dim).to(cfg.device)
+    cameras = reader.frame_shape[2] // 3
+    predictor = LatentPredictor(cfg.latent_dim * cameras).to(cfg.device)
     target = copy.deepcopy(encoder).requires_grad_(False)
     optimiser = torch.optim.AdamW(
         [*encoder.parameters(), *predictor.parameters()], lr=cfg.lr, weight_decay=1e-4
@@ -124,11 +137,7 @@ def fit_world_model(
     partial = save_to / PARTIAL_STATE
     if partial.is_file():
         state = torch.load(partial, weights_only=False)
-        if (
-            state["fingerprint"] == fingerprint
-            and state["config"] == asdict(cfg)
-            and state["seed"] == seed
-        ):
+        if state.get("recipe") == recipe:
             encoder.load_state_dict(state["encoder"])
             predictor.load_state_dict(state["predictor"])
             target.load_state_dict(state["target"])
@@ -176,9 +185,7 @@ def fit_world_model(
                 bar.set_postfix(pred=f"{prediction.item():.4f}", var=f"{variance.item():.3f}")
             if (step + 1) % cfg.checkpoint_every == 0 and step + 1 < cfg.steps:
                 state = {
-                    "fingerprint": fingerprint,
-                    "config": asdict(cfg),
-                    "seed": seed,
+                    "recipe": recipe,
                     "step": step + 1,
                     "losses": losses,
                     "encoder": encoder.state_dict(),
@@ -194,6 +201,7 @@ def fit_world_model(
         del frames
     record = {
         "type": "world_model",
+        "recipe": recipe,
         "config": asdict(cfg),
         "seed": seed,
         "dataset_fingerprint": fingerprint,
@@ -211,6 +219,19 @@ def fit_world_model(
     _atomic_save(save_to, encoder, record)
     partial.unlink(missing_ok=True)
     return save_to
+
+
+def training_recipe(cfg: WorldModelConfig, reader: EpisodeReader, seed: int) -> dict:
+    """What determines the fitted weights (not where they are saved or how they are run)."""
+    settings = {
+        k: v for k, v in asdict(cfg).items() if k not in ("path", "save_to", "batch_size", "device")
+    }
+    return {
+        "settings": settings,
+        "seed": seed,
+        "dataset_fingerprint": dataset_fingerprint(reader.meta),
+        "camera": reader.cfg.camera,
+    }
 
 
 def _atomic_save(folder: Path, encoder: FrameCNN, record: dict) -> None:
