@@ -15,8 +15,6 @@ round r - 1 and every seed derives from (--seed, round, group, sample): a resume
 uninterrupted one.
 """
 
-from __future__ import annotations
-
 import json
 import logging
 import os
@@ -80,6 +78,8 @@ class OnlineConfig:
     # Initial states (groups) per task and round, drawn from a pool of `initial_states` per task.
     groups_per_round: int = 4
     initial_states: int = 8
+    # Explicit env seeds for the pool (e.g. the demonstration's own layout); overrides the draw.
+    env_seeds: list[int] | None = None
     # srpo: failures get alpha * sigmoid(z) from the success clusters; binary: plain GRPO.
     reward: str = "srpo"
     alpha: float = 0.8
@@ -141,10 +141,12 @@ class OnlineConfig:
             raise ValueError(f"--alpha={self.alpha} must be in [0, 1]")
         if self.group_size < 2:
             raise ValueError(f"--group_size={self.group_size}: a group needs >= 2 rollouts")
+        if self.env_seeds is not None:
+            self.initial_states = len(self.env_seeds)
         if not 1 <= self.groups_per_round <= self.initial_states:
             raise ValueError(
-                f"need 1 <= --groups_per_round ({self.groups_per_round}) <= --initial_states "
-                f"({self.initial_states})"
+                f"need 1 <= --groups_per_round ({self.groups_per_round}) <= the initial states "
+                f"per task ({self.initial_states}: --initial_states or len(--env_seeds))"
             )
         if self.temperature <= 0:
             raise ValueError(f"--temperature={self.temperature} must be > 0 (rollouts sample)")
@@ -210,7 +212,7 @@ def plan_round(cfg: OnlineConfig, tasks: tuple[str, ...], round_index: int) -> l
     plans = []
     rng = np.random.default_rng([cfg.seed, round_index])
     for task_index, task in enumerate(tasks):
-        pool = initial_state_pool(cfg.seed, task_index, cfg.initial_states)
+        pool = cfg.env_seeds or initial_state_pool(cfg.seed, task_index, cfg.initial_states)
         chosen = rng.choice(len(pool), size=cfg.groups_per_round, replace=False)
         for slot, state in enumerate(sorted(chosen)):
             group = task_index * cfg.groups_per_round + slot
@@ -270,7 +272,7 @@ class DecisionBatch:
         return len(self.tokens)
 
     @classmethod
-    def gather(cls, rollouts: list[Rollout], advantages: np.ndarray) -> DecisionBatch:
+    def gather(cls, rollouts: list[Rollout], advantages: np.ndarray) -> "DecisionBatch":
         tokens = torch.from_numpy(np.concatenate([r.tokens for r in rollouts]))
         chunk = tokens.shape[1]
         executed = torch.from_numpy(np.concatenate([r.executed for r in rollouts]))
