@@ -50,6 +50,47 @@ def test_gym_ids_registered_with_the_task_time_limit():
 
 
 @pytest.mark.parametrize("name", TASK_NAMES)
+def test_observation_with_both_cameras_matches_the_contract(name):
+    env = gym.make(TASKS[name].gym_id(), render_mode="rgb_array", image_size=64)
+    obs, _ = env.reset(seed=0)
+    obs, _, _, _, info = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs)
+    for camera in ("front", "wrist"):
+        assert obs["pixels"][camera].shape == (64, 64, 3) and obs["pixels"][camera].std() > 10
+    assert 0.0 <= info["progress"] <= 1.0 and info["stage"] in ("start", *TASKS[name].stages)
+    env.close()
+
+
+@pytest.mark.parametrize("name", TASK_NAMES)
+def test_same_seed_same_expert_trajectory_in_a_new_env(envs, name):
+    def rollout(env: gym.Env) -> np.ndarray:
+        obs, _ = env.reset(seed=7)
+        expert = make_expert(env, "clean", np.random.default_rng(7))
+        states = []
+        for _ in range(30):
+            obs, *_ = env.step(expert.act(obs))
+            states += [obs["environment_state"], obs["agent_pos"]]
+        return np.concatenate(states)
+
+    fresh = gym.make(TASKS[name].gym_id(), render_mode=None)
+    np.testing.assert_array_equal(rollout(envs[name]), rollout(fresh))
+    fresh.close()
+
+
+def test_fold_instruction_names_the_corner_that_moves(envs):
+    env = envs["fold_towel"]
+    sides = set()
+    for seed in range(6):
+        env.reset(seed=seed)
+        task = env.unwrapped.task
+        side = "left" if "bring its left corner" in task.description else "right"
+        sides.add(side)
+        moved_y, target_y = task.initial_vertices[[task.moved_corner, task.target_corner], 1]
+        assert (moved_y > target_y) == (side == "left")  # the robot's left is +y
+    assert sides == {"left", "right"}
+
+
+@pytest.mark.parametrize("name", TASK_NAMES)
 def test_reset_is_seeded_and_randomises_the_layout(envs, name):
     env = envs[name]
     first, _ = env.reset(seed=3)
