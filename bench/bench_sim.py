@@ -11,6 +11,7 @@ success rate per task and mode (the env's detector, no rendering).
 import multiprocessing
 import os
 import platform
+import resource
 import shlex
 import sys
 import tempfile
@@ -87,8 +88,21 @@ def expert_success_rates(cfg: BenchSimConfig) -> dict[str, dict[str, dict]]:
     return rates
 
 
+def cpu_seconds() -> float:
+    """CPU time of this process and its reaped children (the finished simulation workers)."""
+    usage = [resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+    return sum(u.ru_utime + u.ru_stime for u in usage)
+
+
 def recording_throughput(cfg: BenchSimConfig) -> dict:
-    """srpo-record on all tasks with the paper mix into a throwaway dataset."""
+    """srpo-record on all tasks with the paper mix into a throwaway dataset.
+
+    Besides wall time (what this machine gave us, other users included), reports the CPU time it
+    took: simulated seconds per (CPU seconds / cores) is the rate on that many otherwise idle cores.
+    """
+    import srpo_lerobot.checkpointed_dataset  # noqa: F401  (LeRobot's import is not recording work)
+
+    cores = min(os.cpu_count() or 1, max(1, cfg.num_workers))
     with tempfile.TemporaryDirectory(prefix="bench_sim_") as tmp:
         record_cfg = RecordConfig(
             task="all",
@@ -99,7 +113,15 @@ def recording_throughput(cfg: BenchSimConfig) -> dict:
             seed=cfg.seed,
             num_workers=cfg.num_workers,
         )
-        return record(record_cfg)
+        cpu_before = cpu_seconds()
+        summary = record(record_cfg)
+        cpu = cpu_seconds() - cpu_before
+    simulated_s = summary["frames_recorded"] / cfg.fps
+    return summary | {
+        "cpu_s": cpu,
+        "cores": cores,
+        "realtime_factor_on_idle_cores": simulated_s / (cpu / cores),
+    }
 
 
 @draccus.wrap()
@@ -129,6 +151,9 @@ def main(cfg: BenchSimConfig) -> None:
         "record_realtime_factor": recording["realtime_factor"],
         "record_goal_realtime_factor": RECORD_GOAL_REALTIME_FACTOR,
         "record_meets_goal": recording["realtime_factor"] >= RECORD_GOAL_REALTIME_FACTOR,
+        # The same run from its CPU time: the rate on idle cores (an upper bound: assumes the
+        # work spreads evenly over them).
+        "record_realtime_factor_on_idle_cores": recording["realtime_factor_on_idle_cores"],
         "record": {k: v for k, v in recording.items() if k != "root"},
         "physics_steps_per_s": {task: s["physics_steps_per_s"] for task, s in speed.items()},
         "render_fps_per_camera": {task: s["render_fps"] for task, s in speed.items()},
