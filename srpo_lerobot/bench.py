@@ -9,6 +9,7 @@ import sys
 # benchmark name -> module whose `main()` runs it (parsing the remaining command line)
 BENCHMARKS: dict[str, str] = {
     "progress": "srpo_lerobot.bench_progress",
+    "online": "srpo_lerobot.bench_online",
 }
 
 

@@ -1,0 +1,205 @@
+"""srpo-bench online: online SRPO vs plain GRPO from the same one-shot policy, same seeds.
+
+    python -m srpo_lerobot.bench online --seed=0 [--tasks='[put_apple,put_pear]'] [--rounds=30]
+
+Per task: (1) record one clean demonstration (srpo-record); (2) train srpo_tokens on it alone
+(srpo-train, BC: the paper's one-shot SFT); (3) record a small mixed dataset and fit the
+embedded world model on it (labels unused) as the progress model's video encoder; (4) run
+srpo-online twice from the one-shot checkpoint, --reward=srpo and --reward=binary, with the same
+seed (same initial states, the demonstration's layout first, and the same sampling seeds).
+Every stage skips what is already on disk and srpo-online resumes, so an interrupted benchmark
+continues. The success rate of a round is that of its own G x groups sampled rollouts (before
+that round's update); rounds_to_X is the first round whose success rate reaches X (round 0 is
+the one-shot policy itself), null if none did. Writes bench/results/online.json.
+"""
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from lerobot.configs import PreTrainedConfig, parser
+
+from sim_xarm7.recording import plan_episode
+from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
+from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
+from srpo_lerobot.online import LOG_FILE, OnlineConfig, run_online
+
+logger = logging.getLogger(__name__)
+
+METHODS = {"srpo": "srpo", "grpo": "binary"}  # result key -> --reward
+THRESHOLDS = (0.8, 0.9)
+
+
+@dataclass
+class OnlineBenchConfig:
+    tasks: list[str] = field(default_factory=lambda: ["put_apple", "put_pear"])
+    seed: int = 0
+    # Everything the benchmark builds (demonstrations, checkpoints, runs) goes here.
+    work_dir: Path = Path("outputs/bench_online")
+    output: Path = Path("bench/results/online.json")
+    image_size: int = 96
+    # One-shot SFT.
+    sft_steps: int = 3000
+    sft_batch_size: int = 16
+    # Episodes recorded (paper failure mix) to fit the world-model encoder on.
+    encoder_episodes: int = 20
+    world_model_steps: int = 1500
+    # Online rounds; the rest of the online recipe is srpo-online's defaults.
+    rounds: int = 30
+    group_size: int = 8
+    # Initial states per round: the demonstration's layout plus (initial_states - 1) new ones.
+    groups_per_round: int = 4
+    initial_states: int = 4
+    num_workers: int = 2
+
+
+def run_cli(module: str, args: list[str]) -> None:
+    """A project CLI in a fresh process (LeRobot's parsers read sys.argv)."""
+    command = [sys.executable, "-m", module, *args]
+    logger.info("running %s", " ".join(command))
+    subprocess.run(command, check=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+
+
+def one_shot_checkpoint(cfg: OnlineBenchConfig, task: str, work: Path) -> Path:
+    """Record one clean demonstration and train srpo_tokens on it; returns `pretrained_model`."""
+    demo = work / "demo"
+    if not (demo / "meta" / "info.json").is_file():
+        run_cli(
+            "srpo_lerobot.record",
+            [
+                f"--task={task}",
+                "--num_episodes=1",
+                '--mix={"clean": 1.0}',
+                f"--dataset.root={demo}",
+                f"--image_size={cfg.image_size}",
+                f"--seed={cfg.seed}",
+                "--num_workers=0",
+            ],
+        )
+    sft = work / "one_shot"
+    checkpoint = sft / "checkpoints" / "last" / "pretrained_model"
+    if not checkpoint.is_dir():
+        run_cli(
+            "srpo_lerobot.train",
+            [
+                f"--dataset.root={demo}",
+                "--policy.discover_packages_path=srpo_lerobot.policies.srpo_tokens",
+                "--policy.type=srpo_tokens",
+                "--policy.push_to_hub=false",
+                "--policy.device=cpu",
+                "--weighting=bc",
+                "--input_features=[observation.images.front,observation.images.wrist,observation.state]",
+                f"--steps={cfg.sft_steps}",
+                f"--batch_size={cfg.sft_batch_size}",
+                f"--save_freq={cfg.sft_steps}",
+                f"--output_dir={sft}",
+                f"--seed={cfg.seed}",
+            ],
+        )
+    return checkpoint
+
+
+def world_model(cfg: OnlineBenchConfig, task: str, work: Path) -> Path:
+    """The progress model's encoder, fitted self-supervised on a small mixed recording."""
+    data = work / "encoder_data"
+    if not (data / "meta" / "info.json").is_file():
+        run_cli(
+            "srpo_lerobot.record",
+            [
+                f"--task={task}",
+                f"--num_episodes={cfg.encoder_episodes}",
+                f"--dataset.root={data}",
+                f"--image_size={cfg.image_size}",
+                f"--seed={cfg.seed + 1}",
+                f"--num_workers={cfg.num_workers}",
+            ],
+        )
+    out = work / "world_model"
+    if not (out / "model.safetensors").is_file():
+        reader = EpisodeReader(DatasetConfig(root=data), require_labels=False)
+        fit_world_model(WorldModelConfig(steps=cfg.world_model_steps), reader, out, seed=cfg.seed)
+    return out
+
+
+def rounds_to(success_by_round: list[float], threshold: float) -> int | None:
+    """First round whose success rate reaches `threshold` (round 0 = before any update)."""
+    return next((i for i, s in enumerate(success_by_round) if s >= threshold), None)
+
+
+def summarise(log: list[dict]) -> dict:
+    success = [entry["success_rate"] for entry in log]
+    phases = ("rollout", "reward", "update", "checkpoint")
+    per_phase = {p: float(np.mean([e["timings_s"][p] for e in log])) for p in phases}
+    return {
+        "success_by_round": success,
+        "rounds_to_80": rounds_to(success, 0.8),
+        "rounds_to_90": rounds_to(success, 0.9),
+        "wall_time_s": float(sum(sum(e["timings_s"].values()) for e in log)),
+        "seconds_per_round_by_phase": per_phase,
+        "clusters_by_round": [e["clusters"] for e in log],
+        "reward_std_by_round": [e["reward_std"] for e in log],
+        "groups_kept_by_round": [e["groups_kept"] for e in log],
+    }
+
+
+def run_method(
+    cfg: OnlineBenchConfig, task: str, checkpoint: Path, encoder: Path, reward: str, out: Path
+) -> list[dict]:
+    policy = PreTrainedConfig.from_pretrained(checkpoint)
+    policy.pretrained_path = checkpoint
+    demo_layout = plan_episode(0, (task,), {"clean": 1.0}, cfg.seed).env_seed
+    drawn = np.random.default_rng([cfg.seed, 0x0B]).integers(0, 2**31 - 1, cfg.initial_states - 1)
+    online = OnlineConfig(
+        task=task,
+        policy=policy,
+        output_dir=out,
+        seed=cfg.seed,
+        rounds=cfg.rounds,
+        group_size=cfg.group_size,
+        groups_per_round=cfg.groups_per_round,
+        env_seeds=[demo_layout, *(int(s) for s in drawn)],
+        reward=reward,
+        encoder=WorldModelConfig(path=str(encoder)),
+        num_workers=cfg.num_workers,
+        resume=(out / "online_config.json").is_file(),
+    )
+    if online.resume and (out / LOG_FILE).is_file():
+        done = json.loads((out / LOG_FILE).read_text())
+        if len(done) >= cfg.rounds:
+            return done[: cfg.rounds]
+    return run_online(online)
+
+
+@parser.wrap()
+def main(cfg: OnlineBenchConfig) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    results: dict = {}
+    began = time.perf_counter()
+    for task in cfg.tasks:
+        work = cfg.work_dir / task
+        checkpoint = one_shot_checkpoint(cfg, task, work)
+        encoder = world_model(cfg, task, work)
+        results[task] = {}
+        for name, reward in METHODS.items():
+            log = run_method(cfg, task, checkpoint, encoder, reward, work / name)
+            results[task][name] = {
+                **summarise(log),
+                "command": "python -m srpo_lerobot.bench online " + " ".join(sys.argv[1:]),
+                "device": "cpu",
+            }
+            print(f"{task} {name}: success by round {results[task][name]['success_by_round']}")
+    cfg.output.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cfg.output.with_name(cfg.output.name + ".tmp")
+    tmp.write_text(json.dumps(results, indent=2))
+    os.replace(tmp, cfg.output)
+    print(f"wrote {cfg.output} in {time.perf_counter() - began:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
