@@ -12,6 +12,7 @@ sum(w * l) / sum(w) over the global batch.
 """
 
 import logging
+import math
 import os
 import shutil
 import sys
@@ -355,7 +356,7 @@ def train(cfg: SRPOTrainConfig) -> Path:
         all_losses = accelerator.gather(loss.detach().reshape(1))
         if not torch.isfinite(all_losses).all():
             params_ok = all(torch.isfinite(p).all() for p in model.parameters())
-            if params_ok and step > last_saved:
+            if cfg.save_checkpoint and params_ok and step > last_saved:
                 save(step)  # weights after `step` finite updates are still good
                 last_saved = step
             raise NonFiniteLossError(
@@ -365,7 +366,8 @@ def train(cfg: SRPOTrainConfig) -> Path:
             )
 
         accelerator.backward(loss)
-        grad_norm = accelerator.clip_grad_norm_(model.parameters(), cfg.optimizer.grad_clip_norm)
+        max_norm = cfg.optimizer.grad_clip_norm if cfg.optimizer.grad_clip_norm > 0 else math.inf
+        grad_norm = accelerator.clip_grad_norm_(model.parameters(), max_norm)
         optimizer.step()
         optimizer.zero_grad()
         if lr_scheduler is not None:

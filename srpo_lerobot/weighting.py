@@ -175,7 +175,7 @@ def make_awr(ctx: WeightingContext) -> SampleWeighter:
 
 def make_uniform(ctx: WeightingContext) -> SampleWeighter:
     index, _ = dataset_frames(ctx.meta)
-    return IndexedWeights("bc", index, np.ones(len(index)), ctx.device)
+    return IndexedWeights("uniform", index, np.ones(len(index)), ctx.device)
 
 
 def make_rabc(ctx: WeightingContext) -> SampleWeighter:
