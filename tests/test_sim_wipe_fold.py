@@ -132,6 +132,9 @@ def test_imperfect_successes_still_succeed_and_take_longer(envs, clean_runs, nam
     r = run_episode(envs[name], mode, seed)
     assert r["success"]
     assert len(r["progress"]) > len(clean_runs[name][seed]["progress"])
+    if mode == "regrasp":  # letting go of the first grasp shows as a dip in progress
+        progress = np.array(r["progress"])
+        assert np.max(np.maximum.accumulate(progress) - progress) > 0.2
 
 
 @pytest.mark.parametrize("name", TASK_NAMES)

@@ -14,8 +14,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sim_xarm7.experts.grasp_phase import GraspPhaseExpert
-from sim_xarm7.experts.pick_place import PickPlaceConfig, PickTarget, Point, shifted
+from sim_xarm7.experts.pick_place import (
+    PickPlaceConfig,
+    PickPlaceExpert,
+    PickTarget,
+    Point,
+    shifted,
+)
 from sim_xarm7.experts.waypoints import FOREVER, Segment
 
 if TYPE_CHECKING:
@@ -39,7 +44,7 @@ class FoldTowelExpertConfig(PickPlaceConfig):
     drop_fraction: float = 0.5  # where along the arc the corner is let go (drop mode)
 
 
-class FoldTowelExpert(GraspPhaseExpert):
+class FoldTowelExpert(PickPlaceExpert):
     """One plan per expert mode for `FoldTowel`; reads the towel's corners from the task."""
 
     def __init__(
@@ -108,7 +113,7 @@ class FoldTowelExpert(GraspPhaseExpert):
         cfg = self.cfg
         if mode == "stall":
             return self._stall_plan(target)
-        speed = self._mode_speed(mode)
+        speed = cfg.timeout_slowdown if mode == "timeout" else 1.0
         plan = self._grasp_phase(mode, target)
         arc = self._arc(target, place)
         drop_at = round(cfg.drop_fraction * len(arc)) if mode == "drop" else len(arc)

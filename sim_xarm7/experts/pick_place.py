@@ -118,16 +118,14 @@ class PickPlaceExpert:
         low, high = self.cfg.pause_steps
         return self._hold("pause", int(self.rng.integers(low, high + 1)), gripper)
 
-    def _plan(self, mode: str, target: PickTarget, place: Point | None) -> list[Segment]:
+    def _grasp_phase(self, mode: str, target: PickTarget) -> list[Segment]:
+        """The mode's way to the closed grasp (missed, regrasped, slowed, paused); subclasses
+        that do something else than carry the object reuse it and plan only what follows."""
         cfg = self.cfg
-        if mode == "stall":
-            return self._stall_plan(target)
-        speed = cfg.timeout_slowdown if mode == "timeout" else 1.0
-        plan: list[Segment] = []
         if mode == "grasp_miss":
-            plan += self._grasp(target, self._miss_offset(target))
+            plan = self._grasp(target, self._miss_offset(target))
         else:
-            plan += self._grasp(target, speed=speed)
+            plan = self._grasp(target, speed=cfg.timeout_slowdown if mode == "timeout" else 1.0)
         if mode == "regrasp":
             # Unhappy with the grasp: lift a little, set it back down, let go, back off, grasp again.
             up, down = shifted(target.grasp, cfg.regrasp_lift), shifted(target.grasp)
@@ -145,6 +143,14 @@ class PickPlaceExpert:
             ]
         if mode == "pause":
             plan.insert(1, self._pause(0.0))
+        return plan
+
+    def _plan(self, mode: str, target: PickTarget, place: Point | None) -> list[Segment]:
+        cfg = self.cfg
+        if mode == "stall":
+            return self._stall_plan(target)
+        speed = cfg.timeout_slowdown if mode == "timeout" else 1.0
+        plan = self._grasp_phase(mode, target)
         carried = shifted(target.grasp, height=None, z=cfg.carry_height)
         if place is None:
             return plan + self._present_plan(mode, target, carried, speed)

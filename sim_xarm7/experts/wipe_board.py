@@ -14,8 +14,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sim_xarm7.experts.grasp_phase import GraspPhaseExpert
-from sim_xarm7.experts.pick_place import PickPlaceConfig, PickTarget, Point, shifted
+from sim_xarm7.experts.pick_place import (
+    PickPlaceConfig,
+    PickPlaceExpert,
+    PickTarget,
+    Point,
+    shifted,
+)
 from sim_xarm7.experts.waypoints import FOREVER, Segment
 
 if TYPE_CHECKING:
@@ -35,7 +40,7 @@ class WipeBoardExpertConfig(PickPlaceConfig):
     drop_travel: float = 0.03  # how far toward the board the eraser slips out (drop mode)
 
 
-class WipeBoardExpert(GraspPhaseExpert):
+class WipeBoardExpert(PickPlaceExpert):
     """One plan per expert mode for `WipeBoard`; reads the board, dirt and eraser from the task."""
 
     def __init__(
@@ -88,7 +93,7 @@ class WipeBoardExpert(GraspPhaseExpert):
         cfg = self.cfg
         if mode == "stall":
             return self._stall_plan(target)
-        speed = self._mode_speed(mode)
+        speed = cfg.timeout_slowdown if mode == "timeout" else 1.0
         plan = self._grasp_phase(mode, target)
         lanes = self._lanes()
         first = lanes[0][0]
