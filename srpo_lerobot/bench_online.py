@@ -3,7 +3,7 @@
     python -m srpo_lerobot.bench online --seed=0 [--tasks='[put_apple,put_pear]'] [--rounds=30]
 
 Per task: (1) record one clean demonstration (srpo-record); (2) train srpo_tokens on it alone
-(srpo-train, BC: the paper's one-shot SFT); (3) record a small mixed dataset and fit the
+(srpo-train with policies/srpo_tokens_one_shot.yaml, BC: the paper's one-shot SFT); (3) record a small mixed dataset and fit the
 embedded world model on it (labels unused) as the progress model's video encoder; (4) run
 srpo-online twice from the one-shot checkpoint, --reward=srpo and --reward=binary, with the same
 seed (same initial states, the demonstration's layout first, and the same sampling seeds).
@@ -32,6 +32,7 @@ from srpo_lerobot.online import LOG_FILE, OnlineConfig, run_online
 
 logger = logging.getLogger(__name__)
 
+ONE_SHOT_RECIPE = Path(__file__).resolve().parents[1] / "policies" / "srpo_tokens_one_shot.yaml"
 METHODS = {"srpo": "srpo", "grpo": "binary"}  # result key -> --reward
 THRESHOLDS = (0.8, 0.9)
 
@@ -88,13 +89,9 @@ def one_shot_checkpoint(cfg: OnlineBenchConfig, task: str, work: Path) -> Path:
         run_cli(
             "srpo_lerobot.train",
             [
-                f"--dataset.root={demo}",
+                f"--config_path={ONE_SHOT_RECIPE}",
                 "--policy.discover_packages_path=srpo_lerobot.policies.srpo_tokens",
-                "--policy.type=srpo_tokens",
-                "--policy.push_to_hub=false",
-                "--policy.device=cpu",
-                "--weighting=bc",
-                "--input_features=[observation.images.front,observation.images.wrist,observation.state]",
+                f"--dataset.root={demo}",
                 f"--steps={cfg.sft_steps}",
                 f"--batch_size={cfg.sft_batch_size}",
                 f"--save_freq={cfg.sft_steps}",
