@@ -5,13 +5,15 @@
     python -m srpo_lerobot.online ... --resume=true       # same flags: continue after the last round
     python -m srpo_lerobot.online ... --reward=binary     # plain GRPO, same loop
 
-Each round: (1) G rollouts from each of the round's initial states, in parallel workers, each
-with its own video; (2) rewards: successes 1.0, failures alpha * sigmoid(z) from their distance
-to the batch's success clusters (the progress model's encoder and clustering); (3) advantages
-standardised within each group, groups outside the success band skipped; (4) one pass of the
-clipped surrogate (asymmetric clip) + beta * KL to the frozen starting policy over the kept
-rollouts' action tokens; (5) a checkpoint and a log entry. Round r samples with the checkpoint of
-round r - 1 and every seed derives from (--seed, round, group, sample): a resumed run equals an
+Each round: (1) G rollouts from each of the round's initial states (the policy decides for all
+of them in one batch, simulation workers step the envs), each with its own video; (2) rewards:
+successes 1.0, failures alpha * sigmoid(z) from their distance to the batch's success clusters
+(the progress model's encoder and clustering; binary for a task with no success that round);
+(3) advantages standardised within each group, groups outside the success band skipped; (4)
+--epochs passes of the clipped surrogate (asymmetric clip) + kl_coef * KL to the frozen starting
+policy over the kept rollouts' executed action tokens; (5) a checkpoint and a log entry
+(OUT/rounds/round_NNNN, OUT/rounds/last, OUT/log.json). Round r samples with the policy of round
+r - 1 and every seed derives from (--seed, round, group, sample): a resumed run equals an
 uninterrupted one.
 """
 
@@ -154,9 +156,11 @@ class OnlineConfig:
             raise ValueError("--rounds, --epochs and --minibatch_size must be >= 1")
         if self.num_workers < 0:
             raise ValueError(f"--num_workers={self.num_workers} must be >= 0")
-        groups_in_success_band(
-            np.zeros(1), np.zeros(1), self.min_group_success, self.max_group_success
-        )
+        if not 0 <= self.min_group_success <= self.max_group_success <= 1:
+            raise ValueError(
+                "need 0 <= --min_group_success <= --max_group_success <= 1, got "
+                f"{self.min_group_success} and {self.max_group_success}"
+            )
         return tuple(t for part in self.task.split(",") for t in resolve_tasks(part.strip()))
 
     def recipe(self) -> dict:

@@ -86,7 +86,10 @@ def _serve(connection, image_size: int, max_episode_steps: int | None, video_cam
     slots = SimSlots(image_size, max_episode_steps, video_camera)
     try:
         while True:
-            command, payload = connection.recv()
+            try:
+                command, payload = connection.recv()
+            except EOFError:  # the main process is gone
+                break
             if command == "close":
                 break
             try:
