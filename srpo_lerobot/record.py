@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import av
 import draccus
 from tqdm import tqdm
 
@@ -213,8 +214,10 @@ def record_into(
 
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("lerobot.configs.video").setLevel(logging.WARNING)  # codec line per commit
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("SVT_LOG", "1")  # else the AV1 encoder prints its config per video
+    av.logging.set_libav_level(av.logging.WARNING)  # and the mp4 muxer a line per video
     # `--resume` alone reads as --resume=true (draccus wants a value for booleans).
     args = ["--resume=true" if arg == "--resume" else arg for arg in sys.argv[1:]]
     cfg = draccus.parse(RecordConfig, args=args)
