@@ -26,8 +26,7 @@ import numpy as np
 
 from sim_xarm7.bench import measure_speed, write_json_atomic
 from sim_xarm7.env import XArm7Env
-from sim_xarm7.experts import make_expert
-from sim_xarm7.recording import ALL_MODES
+from sim_xarm7.experts import MODES, make_expert
 from sim_xarm7.tasks import TASKS
 from srpo_lerobot.record import RecordConfig, RecordDatasetConfig, record
 
@@ -64,7 +63,7 @@ def expert_outcome(task: str, mode: str, seed: int, fps: int) -> tuple[bool, int
 
 def expert_success_rates(cfg: BenchSimConfig) -> dict[str, dict[str, dict]]:
     """Success rate of each task's expert in each mode it supports, over cfg.expert_episodes seeds."""
-    cells = [(t, m) for t in sorted(TASKS) for m in ALL_MODES if m in TASKS[t].supported_modes]
+    cells = [(t, m) for t in sorted(TASKS) for m in MODES if m in TASKS[t].supported_modes]
     jobs = [
         (task, mode, int(np.random.default_rng([cfg.seed, i, k]).integers(2**31 - 1)), cfg.fps)
         for i, (task, mode) in enumerate(cells)

@@ -18,12 +18,11 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from sim_xarm7.experts import FAILURE_MODES, SUCCESS_MODES, make_expert
-from sim_xarm7.model import JOINT_NAMES
+from sim_xarm7.experts import MODES, make_expert
+from sim_xarm7.model import CAMERAS, JOINT_NAMES
 from sim_xarm7.tasks import TASKS
 
 ALL_TASKS = "all"
-ALL_MODES: tuple[str, ...] = (*SUCCESS_MODES, *FAILURE_MODES)
 
 # The paper's real-robot data: 700 successes / 300 failures per task. Successes include imperfect
 # ones (pauses, regrasps); failures are spread evenly over the five kinds seen on the real robot.
@@ -39,7 +38,7 @@ PAPER_FAILURE_MIX: dict[str, float] = {
 }
 
 STATE_NAMES: list[str] = [*JOINT_NAMES, "gripper"]
-CAMERA_KEYS = {"front": "observation.images.front", "wrist": "observation.images.wrist"}
+CAMERA_KEYS = {camera: f"observation.images.{camera}" for camera in CAMERAS}
 FRAME_FEATURES: tuple[str, ...] = (
     *CAMERA_KEYS.values(),
     "observation.state",
@@ -68,13 +67,11 @@ def validate_mix(mix: dict[str, float]) -> dict[str, float]:
     weights do not sum to 1 (a typo like 0.6 for 0.06 should fail loudly, not be renormalised).
     """
     if not mix:
-        raise ValueError(
-            f"the failure mix is empty; give weights for some of {', '.join(ALL_MODES)}"
-        )
-    unknown = sorted(set(mix) - set(ALL_MODES))
+        raise ValueError(f"the failure mix is empty; give weights for some of {', '.join(MODES)}")
+    unknown = sorted(set(mix) - set(MODES))
     if unknown:
         raise ValueError(
-            f"unknown expert mode(s) {unknown} in the mix; valid modes: {', '.join(ALL_MODES)}"
+            f"unknown expert mode(s) {unknown} in the mix; valid modes: {', '.join(MODES)}"
         )
     weights = {mode: float(weight) for mode, weight in mix.items()}
     bad = {mode: w for mode, w in weights.items() if not math.isfinite(w) or w < 0}
