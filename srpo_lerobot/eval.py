@@ -71,6 +71,7 @@ class PolicyPathConfig:
     # A checkpoint folder holding config.json, model.safetensors and the processor files,
     # e.g. OUT/checkpoints/last/pretrained_model as srpo-train / lerobot-train write it.
     path: Path | None = None
+    # torch device for the policy (cpu, cuda); the sim always runs on the CPU.
     device: str = "cpu"
 
 
@@ -82,7 +83,9 @@ class SRPOEvalConfig:
     # One of the registered sim tasks (sim_xarm7.tasks.TASKS).
     task: str = "put_apple"
     num_episodes: int = 10
+    # Episode i starts from env seed `seed + i` (lerobot-eval's numbering).
     seed: int = 0
+    # Where eval_info.json and videos/ go (created if missing; eval_info.json is replaced).
     output_dir: Path | None = None
     # Rollout processes, each loading the policy once (0 = roll out in this process).
     num_workers: int = 2
@@ -471,10 +474,14 @@ def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder of --record_root is verbose otherwise
     cfg = draccus.parse(SRPOEvalConfig, args=sys.argv[1:])
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # a kill stops it like Ctrl-C
     try:
         info = evaluate(cfg)
     except (ValueError, OSError) as error:
         sys.exit(f"srpo-eval: error: {error}")
+    except KeyboardInterrupt:
+        kept = f"; {cfg.record_root} keeps the rollouts recorded so far" if cfg.record_root else ""
+        sys.exit(f"srpo-eval: interrupted, no eval_info.json written{kept}")
     agg = info["aggregated"]
     low, high = agg["success_rate_ci95"]
     logger.info(
