@@ -22,6 +22,7 @@ import json
 import logging
 import os
 import shutil
+import signal
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -425,10 +426,16 @@ def main() -> None:
     init_logging()
     os.environ.setdefault("MUJOCO_GL", "egl")
     cfg = draccus.parse(SRPORetrainConfig, args=sys.argv[1:])
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # a kill stops it like Ctrl-C
     try:
         rounds = retrain(cfg)
     except (ValueError, OSError, RuntimeError) as error:
         sys.exit(f"srpo-retrain: error: {error}")
+    except KeyboardInterrupt:
+        sys.exit(
+            "srpo-retrain: interrupted; finished stages are kept, run the same command again to "
+            "finish the round"
+        )
     for row in rounds:
         low, high = row["eval"]["success_rate_ci95"]
         logger.info(
