@@ -124,8 +124,9 @@ def evaluate(result, truths: dict[int, np.ndarray | None]) -> dict:
 
 def measure_scoring(cfg: ScoreConfig, episodes: list[int], work: Path) -> dict:
     """Score `episodes` in a fresh interpreter; returns its frames/s and peak RSS."""
-    spec = {"root": str(cfg.dataset.root), "episodes": episodes, "encoder": cfg.encoder.type,
-            "encoder_kwargs": asdict(cfg.encoder), "out": str(work), "seed": cfg.seed}  # fmt: skip
+    spec = {"dataset": {**asdict(cfg.dataset), "root": str(cfg.dataset.root), "episodes": episodes},
+            "encoder": cfg.encoder.type, "encoder_kwargs": asdict(cfg.encoder), "out": str(work),
+            "seed": cfg.seed}  # fmt: skip
     code = (
         "import json, resource, sys, time\n"
         "from srpo_lerobot.encoders import EncoderConfig\n"
@@ -133,7 +134,7 @@ def measure_scoring(cfg: ScoreConfig, episodes: list[int], work: Path) -> dict:
         "from srpo_lerobot.score import ScoreConfig, score_dataset\n"
         "spec = json.loads(sys.argv[1])\n"
         "enc = EncoderConfig.get_choice_class(spec['encoder'])(**spec['encoder_kwargs'])\n"
-        "cfg = ScoreConfig(dataset=DatasetConfig(root=spec['root'], episodes=spec['episodes']), encoder=enc,"
+        "cfg = ScoreConfig(dataset=DatasetConfig(**spec['dataset']), encoder=enc,"
         " output_dir=spec['out'], seed=spec['seed'])\n"
         "r = score_dataset(cfg)\n"
         "print(json.dumps({'frames': r.summary['counts']['frames'], 'episodes': r.summary['counts']['episodes'],"

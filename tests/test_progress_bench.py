@@ -54,3 +54,17 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
     assert ceiling["features"] == ["observation.state"] and ceiling["SC"] > 0.9
     assert (tmp_path / "results" / "progress_curves.png").stat().st_size > 1000
     assert "| world_model |" in (tmp_path / "results" / "progress.md").read_text()
+
+
+def test_scoring_is_measured_in_a_fresh_process(root, tmp_path):
+    from srpo_lerobot.bench_progress import measure_scoring
+    from srpo_lerobot.encoders.random_cnn import RandomCNNConfig
+    from srpo_lerobot.score import ScoreConfig
+
+    cfg = ScoreConfig(
+        dataset=DatasetConfig(root=root, camera="observation.images.front"),
+        encoder=RandomCNNConfig(),
+    )
+    measured = measure_scoring(cfg, [0, 1, 6], tmp_path)
+    assert measured["episodes"] == 3 and measured["frames"] > 0
+    assert measured["peak_rss_mb"] > 50 and measured["frames_per_s"] > 0
