@@ -182,7 +182,6 @@ class SRPOFlowPolicy(PreTrainedPolicy):
     def __init__(self, config: SRPOFlowConfig, **kwargs):
         super().__init__(config)
         config.validate_features()
-        self.config = config
         self.model = SRPOFlowModel(config)
         self.reset()
 
