@@ -1,5 +1,12 @@
 """`srpo_flow`: importing this package registers the policy with LeRobot's factories (config
-type `srpo_flow`, processors, `lerobot.policies.get_policy_class`) and with srpo-train."""
+type `srpo_flow`, processors, `lerobot.policies.get_policy_class`) and with srpo-train.
+
+From the CLIs, LeRobot's plugin flag imports it first:
+    srpo-train --policy.type=srpo_flow --policy.discover_packages_path=srpo_lerobot.policies.srpo_flow
+    lerobot-eval --policy.path=CKPT --discover_packages_path=srpo_lerobot.policies.srpo_flow ...
+(with `--policy.path`, LeRobot 0.6.1 hands `--policy.discover_packages_path` on to the config
+parser, which rejects it; the top-level `--discover_packages_path` works for every script.)
+"""
 
 from .configuration_srpo_flow import SRPOFlowConfig
 from .modeling_srpo_flow import SRPOFlowPolicy
