@@ -1,5 +1,6 @@
 # srpo_flow (compact pi0-like flow matching) from both cameras (96 px), state and the task string;
-# sized for 2 CPU cores (~1M parameters; ~0.15 s per batch-32 step on one free core).
+# sized for CPUs: 0.95M parameters; measured 1.2-1.5 s per batch-32 step including AV1 decoding on
+# a busy shared 2-core machine (OMP_NUM_THREADS=1; 2 threads there were ~20x slower).
 # srpo-train --config_path=policies/srpo_flow_small.yaml \
 #   --policy.discover_packages_path=srpo_lerobot.policies.srpo_flow \
 #   --dataset.root=DIR --output_dir=OUT --seed=S
