@@ -12,18 +12,19 @@ from pathlib import Path
 import draccus
 import matplotlib
 
-from sim_xarm7.recording import EpisodePlan, EpisodeSimulator
+from sim_xarm7.recording import CAMERA_KEYS, EpisodePlan, EpisodeSimulator
 from sim_xarm7.tasks import TASKS
 from srpo_lerobot.checkpointed_dataset import write_atomically
 
 matplotlib.use("Agg")  # headless: before pyplot is imported
 import matplotlib.pyplot as plt
 
+# (camera, at the start? else after the last action, title)
 VIEWS = (
-    ("front", 0, "front, start"),
-    ("wrist", 0, "wrist, start"),
-    ("front", -1, "front, end"),
-    ("wrist", -1, "wrist, end"),
+    ("front", True, "front, start"),
+    ("wrist", True, "wrist, start"),
+    ("front", False, "front, end"),
+    ("wrist", False, "wrist, end"),
 )
 
 
@@ -48,9 +49,10 @@ def main(cfg: ContactSheetConfig) -> None:
             EpisodePlan(row, task, "clean", env_seed=cfg.seed, expert_seed=cfg.seed)
         )
         outcome = "success" if episode.success else "failure"
-        for col, (camera, frame, title) in enumerate(VIEWS):
+        for col, (camera, start, title) in enumerate(VIEWS):
             axis = axes[row, col]
-            axis.imshow(episode.frames[f"observation.images.{camera}"][frame])
+            first = episode.frames[CAMERA_KEYS[camera]][0]
+            axis.imshow(first if start else episode.final_images[camera])
             axis.set_xticks([])
             axis.set_yticks([])
             axis.set_title(title, fontsize=8)

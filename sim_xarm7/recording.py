@@ -127,13 +127,16 @@ class EpisodeRecord:
     """One simulated episode: per-frame arrays keyed by dataset feature name, plus its labels.
 
     Frame t holds observation t, the action taken from it, `next.success` (the detector after that
-    action) and `sim.progress` (ground-truth progress of the state shown in observation t).
+    action) and `sim.progress` (ground-truth progress of the state shown in observation t). The
+    observation after the last action has no action, so it is not a frame; `final_images` keeps
+    its camera images (e.g. to show how an episode ended).
     """
 
     plan: EpisodePlan
     task_description: str
     frames: dict[str, np.ndarray]
     success: bool
+    final_images: dict[str, np.ndarray]
 
     @property
     def length(self) -> int:
@@ -213,6 +216,7 @@ class EpisodeSimulator:
             task_description=env.unwrapped.task_description,
             frames=frames,
             success=bool(info["is_success"]),
+            final_images=dict(obs["pixels"]),
         )
 
     def close(self) -> None:
