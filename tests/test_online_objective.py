@@ -109,3 +109,12 @@ def test_categorical_kl_is_exact_and_zero_for_identical_policies():
     torch.testing.assert_close(categorical_kl(p, q, mask), expected)
     assert categorical_kl(p, p, mask).item() == 0.0
     assert categorical_kl(p, q, mask).item() > 0
+
+
+def test_benchmark_counts_rounds_to_a_success_rate():
+    from srpo_lerobot.bench_online import rounds_to
+
+    assert rounds_to([0.2, 0.5, 0.85, 0.95], 0.8) == 2
+    assert rounds_to([0.2, 0.5, 0.85, 0.95], 0.9) == 3
+    assert rounds_to([0.9], 0.9) == 0
+    assert rounds_to([0.2, 0.5], 0.8) is None
