@@ -57,6 +57,10 @@ venv: sysdeps $(VENV)/.deps-installed
 	fi
 	@ln -sfn "$(VENV)" .venv
 
+DEMO_ARGS := $(if $(FORCE),--force=true,)
+demo: venv
+	HF_HUB_OFFLINE=1 WANDB_MODE=disabled "$(VENV)/bin/srpo-demo" --output_dir=outputs/demo --seed=0 $(DEMO_ARGS)
+
 test: venv
 	$(TEST_ENV) "$(PY)" -m pytest $(PYTEST_ARGS)
 
