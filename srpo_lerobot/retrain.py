@@ -56,13 +56,13 @@ from srpo_lerobot.eval import (
 )
 from srpo_lerobot.eval import validate as validate_eval
 from srpo_lerobot.score import (
-    PROGRESS_FILE,
     ProgressConfig,
     ScoreConfig,
     score_dataset,
     write_outputs,
 )
 from srpo_lerobot.train import main as train_main
+from srpo_lerobot.weighting import PROGRESS_FILENAME
 
 logger = logging.getLogger(__name__)
 
@@ -250,7 +250,7 @@ def score_config(cfg: SRPORetrainConfig, dataset: Path | None) -> ScoreConfig:
 
 def score(cfg: SRPORetrainConfig, dataset: Path) -> None:
     """srpo-score of the merged set, references recomputed from all of its successes."""
-    if not (dataset / PROGRESS_FILE).is_file():
+    if not (dataset / PROGRESS_FILENAME).is_file():
         write_outputs(score_dataset(score_config(cfg, dataset)), dataset)
 
 
@@ -294,7 +294,7 @@ def train(
         f"--dataset.root={dataset}",
         f"--dataset.repo_id=local/{dataset.parent.name}",
         f"--dataset.episodes={training_episodes(previous, previous_dataset, dataset)}",
-        f"--progress_path={dataset / PROGRESS_FILE}",
+        f"--progress_path={dataset / PROGRESS_FILENAME}",
         f"--steps={target_step}",
         f"--output_dir={output_dir}",
         f"--seed={cfg.seed}",

@@ -47,10 +47,10 @@ from srpo_lerobot.progress import (
     failure_progress_episode_max,
     success_progress,
 )
+from srpo_lerobot.weighting import PROGRESS_FILENAME
 
 logger = logging.getLogger(__name__)
 
-PROGRESS_FILE = "srpo_progress.parquet"
 SUMMARY_FILE = "srpo_progress.json"
 CACHE_DIR = ".srpo_cache"
 # Failures' prefix embeddings wider than this are recomputed in pass 2 rather than cached
@@ -369,7 +369,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
 def write_outputs(result: ScoreResult, out_dir: Path) -> tuple[Path, Path]:
     """Write the parquet and JSON atomically (temp file + os.replace)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    parquet_path, json_path = out_dir / PROGRESS_FILE, out_dir / SUMMARY_FILE
+    parquet_path, json_path = out_dir / PROGRESS_FILENAME, out_dir / SUMMARY_FILE
     tmp = parquet_path.with_name(parquet_path.name + ".tmp")
     pq.write_table(pa.table(result.table), tmp)
     os.replace(tmp, parquet_path)

@@ -21,12 +21,12 @@ from srpo_lerobot.episodes import DatasetConfig
 from srpo_lerobot.eval import PolicyPathConfig, SRPOEvalConfig, evaluate, wilson_interval
 from srpo_lerobot.record import RecordConfig, RecordDatasetConfig, record
 from srpo_lerobot.score import (
-    PROGRESS_FILE,
     SUMMARY_FILE,
     ScoreConfig,
     score_dataset,
     write_outputs,
 )
+from srpo_lerobot.weighting import PROGRESS_FILENAME
 
 TASK = "put_apple"
 EPISODE_LENGTH = 10
@@ -156,7 +156,7 @@ def test_rounds_merge_rescore_resume_and_keep_a_history(first_run, tmp_path, mon
     new_checkpoint = Path(rounds[1]["checkpoint"])
     train_config = json.loads((new_checkpoint / "train_config.json").read_text())
     assert train_config["dataset"]["root"] == str(merged)
-    assert train_config["progress_path"] == str(merged / PROGRESS_FILE)
+    assert train_config["progress_path"] == str(merged / PROGRESS_FILENAME)
     assert train_config["dataset"]["episodes"] == [0, 2]
     for row in rounds:
         evaluation = json.loads(Path(row["eval"]["eval_info"]).read_text())["aggregated"]
@@ -166,7 +166,7 @@ def test_rounds_merge_rescore_resume_and_keep_a_history(first_run, tmp_path, mon
 
     # Re-scored on the merged set: every frame, with references from the expert's success
     # (the starting set had none, so its failures were unshaped).
-    progress = pd.read_parquet(merged / PROGRESS_FILE)
+    progress = pd.read_parquet(merged / PROGRESS_FILENAME)
     assert len(progress) == rounds[1]["dataset"]["frames"]
     summary = json.loads((merged / SUMMARY_FILE).read_text())
     assert json.loads((base / SUMMARY_FILE).read_text())["unshaped_tasks"]
@@ -238,10 +238,10 @@ def test_a_failed_round_is_finished_by_the_rerun(first_run, tmp_path, monkeypatc
     message = str(exit_info.value.code)
     assert "srpo-train" in message and "batch_size" in message and "rerun" in message
     merged = out / "round_001" / "dataset"
-    scored = (merged / PROGRESS_FILE).stat().st_mtime_ns
+    scored = (merged / PROGRESS_FILENAME).stat().st_mtime_ns
     assert len(json.loads((out / "retrain_history.json").read_text())["rounds"]) == 1
 
     run_cli(monkeypatch, retrain_module, *args)
     rounds = json.loads((out / "retrain_history.json").read_text())["rounds"]
     assert [r["round"] for r in rounds] == [0, 1] and rounds[1]["train_step"] == 2 * STEPS
-    assert (merged / PROGRESS_FILE).stat().st_mtime_ns == scored
+    assert (merged / PROGRESS_FILENAME).stat().st_mtime_ns == scored
