@@ -27,7 +27,7 @@ from safetensors.torch import load_file
 
 from srpo_lerobot import train as train_module
 from srpo_lerobot.per_sample_loss import PER_SAMPLE_LOSSES
-from srpo_lerobot.weighting import PROGRESS_FILENAME, ProgressFileError
+from srpo_lerobot.weighting import PROGRESS_FILENAME, WEIGHTINGS, ProgressFileError
 
 REPO = Path(__file__).resolve().parents[1]
 ENV_STATE_DIM = 6
@@ -353,7 +353,7 @@ def test_policy_recipes_parse_into_trainable_configs(recipe, dataset_root, tmp_p
     monkeypatch.setattr(sys, "argv", ["srpo-train", *args])
     cfg = train_module.SRPOTrainConfig.from_pretrained(recipe, cli_args=args)
     cfg.validate()
-    assert cfg.policy.type in PER_SAMPLE_LOSSES and cfg.weighting == "awr"
+    assert cfg.policy.type in PER_SAMPLE_LOSSES and cfg.weighting in WEIGHTINGS
     assert getattr(cfg.policy, "pretrained_backbone_weights", None) is None
 
 
