@@ -42,6 +42,13 @@ def distances(embeddings: np.ndarray, references: np.ndarray, metric: str = "l2"
 
     `l1` is the mean absolute difference per dimension (the pixel baseline's L1 per pixel).
     """
+    return nearest_reference(embeddings, references, metric)[0]
+
+
+def nearest_reference(
+    embeddings: np.ndarray, references: np.ndarray, metric: str = "l2"
+) -> tuple[np.ndarray, np.ndarray]:
+    """(distance, index) of each row's nearest reference: which success cluster a step is near."""
     embeddings = np.atleast_2d(np.asarray(embeddings, dtype=np.float64))
     references = np.atleast_2d(np.asarray(references, dtype=np.float64))
     if embeddings.shape[1] != references.shape[1]:
@@ -57,7 +64,7 @@ def distances(embeddings: np.ndarray, references: np.ndarray, metric: str = "l2"
             out[:, k] = np.abs(diff).mean(axis=1)
         else:
             raise ValueError(f"Unknown metric {metric!r}; choose one of {METRICS}.")
-    return out.min(axis=1)
+    return out.min(axis=1), out.argmin(axis=1)
 
 
 def success_progress(distance_to_own_video: np.ndarray) -> np.ndarray:

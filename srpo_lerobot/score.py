@@ -3,6 +3,7 @@
     python -m srpo_lerobot.score --dataset.root=DIR --encoder.type=world_model [--encoder.path=CKPT]
 
 Writes DIR/srpo_progress.parquet (index, episode_index, frame_index, progress, delta, advantage,
+centre_distance and centre_cluster (each step's nearest success centre of its task),
 progress_sparse, progress_dense; the last two carry the same SRPO progress so LeRobot's RA-BC
 `--sample_weighting.progress_path=DIR/srpo_progress.parquet` works with either head_mode) and
 DIR/srpo_progress.json. The dataset's own files are never modified. Two streaming passes: (1)
@@ -45,6 +46,7 @@ from srpo_lerobot.progress import (
     distances,
     failure_progress,
     failure_progress_episode_max,
+    nearest_reference,
     success_progress,
 )
 from srpo_lerobot.weighting import PROGRESS_FILENAME
@@ -171,10 +173,10 @@ def _encode_pass(
                     record["progress"] = success_progress(
                         distances(embeddings, embeddings[-1:], encoder.metric)
                     )
-                elif embeddings.shape[1] <= MAX_CACHED_WIDTH:
+                if embeddings.shape[1] <= MAX_CACHED_WIDTH:
                     record["prefix"] = embeddings.astype(np.float32)
             _atomic_npz(path, **record)
-        # failures' prefix embeddings stay on disk until pass 2: memory holds one episode's at a time
+        # prefix embeddings stay on disk until pass 2: memory holds one episode's at a time
         record = {k: (v.item() if v.ndim == 0 else v) for k, v in record.items() if k != "prefix"}
         record["cache_path"] = path
         if record["problem"]:
@@ -255,19 +257,29 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
             "Task %r has no success to refer to: its failures are left unshaped (progress 0).", task
         )
 
-    # pass 2: failures against the nearest success centre of their task
-    failures = [r for r in records if not r["success"]]
-    for r in tqdm(failures, desc="scoring failures", unit="ep", disable=not failures):
-        task = r["task"]
+    # pass 2: every step's nearest success centre of its task (what scores the failures; shown by
+    # srpo-viz for all episodes). A success whose prefix was too wide to cache is not re-encoded.
+    for r in tqdm(records, desc="nearest success centres", unit="ep", disable=not records):
+        task, n = r["task"], len(r["index"])
+        r["centre_distance"] = np.full(n, np.nan)
+        r["centre_cluster"] = np.full(n, -1, dtype=np.int64)
         if task not in references:
-            r["progress"] = np.zeros(len(r["index"]))
+            if not r["success"]:
+                r["progress"] = np.zeros(n)
             continue
         with np.load(r["cache_path"], allow_pickle=False) as saved:
             prefix = saved["prefix"] if "prefix" in saved.files else None
+        if prefix is None and r["success"]:
+            continue
         if prefix is None:
             episode = reader.read(int(r["episode_index"]))
             prefix = prefix_embeddings(encoder, episode.frames, cfg.progress)
-        to_success = distances(prefix, references[task].centres, encoder.metric)
+        to_success, r["centre_cluster"] = nearest_reference(
+            prefix, references[task].centres, encoder.metric
+        )
+        r["centre_distance"] = to_success
+        if r["success"]:
+            continue
         if cfg.progress.failure_reward == "episode_max":
             r["progress"] = failure_progress_episode_max(to_success)
         else:
@@ -280,7 +292,16 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
         moments.update(r["delta"])
     columns = {
         name: []
-        for name in ("index", "episode_index", "frame_index", "progress", "delta", "advantage")
+        for name in (
+            "index",
+            "episode_index",
+            "frame_index",
+            "progress",
+            "delta",
+            "advantage",
+            "centre_distance",
+            "centre_cluster",
+        )
     }
     episodes = []
     row = 0
@@ -292,6 +313,8 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
         columns["progress"].append(r["progress"])
         columns["delta"].append(r["delta"])
         columns["advantage"].append(standardise(r["delta"], moments))
+        columns["centre_distance"].append(r["centre_distance"])
+        columns["centre_cluster"].append(r["centre_cluster"])
         episodes.append(
             {
                 "episode_index": int(r["episode_index"]),
@@ -304,7 +327,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
     if not episodes:
         raise DatasetError(f"No episode of {reader.root} could be scored: {skipped}")
     table = {k: np.concatenate(v) for k, v in columns.items()}
-    for k in ("progress", "delta", "advantage"):
+    for k in ("progress", "delta", "advantage", "centre_distance"):
         table[k] = table[k].astype(np.float32)
     table["progress_sparse"] = table["progress"].copy()
     table["progress_dense"] = table["progress"].copy()

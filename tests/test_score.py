@@ -25,6 +25,8 @@ COLUMNS = [
     "progress",
     "delta",
     "advantage",
+    "centre_distance",
+    "centre_cluster",
     "progress_sparse",
     "progress_dense",
 ]
@@ -221,3 +223,20 @@ def test_interrupted_run_resumes_from_its_cache(root, tmp_path, monkeypatch):
     assert len(calls) == len(resumed.episodes) - 4  # the four cached episodes are not re-encoded
     fresh = score_dataset(_config(root, tmp_path / "fresh", RandomCNNConfig()))
     np.testing.assert_array_equal(resumed.table["progress"], fresh.table["progress"])
+
+
+def test_every_step_names_its_nearest_success_centre(root, tmp_path):
+    """centre_distance / centre_cluster: what scores a failure, and what srpo-viz shows."""
+    result = score_dataset(_config(root, tmp_path, RandomCNNConfig(), alpha=0.8))
+    table = result.table
+    n_clusters = {t: v["references"]["n_clusters"] for t, v in result.summary["tasks"].items()}
+    for ep in result.episodes:
+        rows = slice(*ep["rows"])
+        distance, cluster = table["centre_distance"][rows], table["centre_cluster"][rows]
+        assert np.isfinite(distance).all() and (distance >= 0).all()
+        assert ((cluster >= 0) & (cluster < max(n_clusters[ep["task"]], 1))).all()  # noise-only: 1
+        if not ep["success"]:
+            # failures: closer to the success centre means more progress
+            progress = table["progress"][rows]
+            order = np.argsort(distance)
+            assert (np.diff(progress[order]) <= 1e-6).all()

@@ -12,52 +12,26 @@ from PIL import Image
 from progress_synthetic import write_synthetic_dataset
 from rerun.experimental import RrdReader
 
+from srpo_lerobot.encoders.pixel import PixelEncoderConfig
 from srpo_lerobot.episodes import DatasetConfig, DatasetError
+from srpo_lerobot.score import ScoreConfig, score_dataset, write_outputs
 from srpo_lerobot.viz import VizConfig, visualize
 from srpo_lerobot.weighting import PROGRESS_FILENAME, ProgressFileError
 
 
-def _write_progress(root: Path) -> pd.DataFrame:
-    """A progress file in srpo-score's schema, from the dataset's own frame table."""
-    data = pd.concat(pd.read_parquet(p) for p in sorted((root / "data").rglob("*.parquet")))
-    data = data.sort_values("index")
-    progress = np.concatenate(
-        [
-            g["sim.progress"].map(float).to_numpy()
-            for _, g in data.groupby("episode_index", sort=True)
-        ]
-    )
-    delta = np.concatenate(
-        [
-            np.diff(g["sim.progress"].map(float).to_numpy(), prepend=0.0)
-            for _, g in data.groupby("episode_index", sort=True)
-        ]
-    )
-    table = pd.DataFrame(
-        {
-            "index": data["index"].to_numpy(),
-            "episode_index": data["episode_index"].to_numpy(),
-            "frame_index": data["frame_index"].to_numpy(),
-            "progress": progress,
-            "delta": delta,
-            "advantage": (delta - delta.mean()) / delta.std(),
-            "progress_sparse": progress,
-            "progress_dense": progress,
-        }
-    )
-    table.to_parquet(root / PROGRESS_FILENAME)
-    return table
-
-
 @pytest.fixture(scope="module")
 def scored_dataset(tmp_path_factory) -> Path:
+    """A small dataset scored by srpo-score itself (pixel encoder: no fitting needed)."""
     root = write_synthetic_dataset(
         tmp_path_factory.mktemp("viz") / "ds",
         successes_per_task=2,
         failures_per_task=2,
         success_in_episode_meta=True,
     )
-    _write_progress(root)
+    cfg = ScoreConfig(
+        dataset=DatasetConfig(root=root), encoder=PixelEncoderConfig(), output_dir=root
+    )
+    write_outputs(score_dataset(cfg), root)
     return root
 
 
@@ -95,6 +69,8 @@ def test_saved_recording_has_video_and_curves_per_frame(
             "awr_weight",
             "success",
             "ground_truth_progress",
+            "centre_distance",
+            "centre_cluster",
         ):
             assert rows[f"{base}/curves/{curve}"] == lengths[ep], curve
     assert "/episodes/ep_0001/camera/front" not in rows, (
