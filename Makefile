@@ -64,6 +64,16 @@ demo: venv
 test: venv
 	$(TEST_ENV) "$(PY)" -m pytest $(PYTEST_ARGS)
 
+# The benchmarks (slow: tens of minutes on 2 cores); each writes bench/results/*.json.
+BENCH_ENV := HF_HUB_OFFLINE=1 WANDB_MODE=disabled
+HELDOUT := datasets/progress_heldout
+bench: venv
+	$(BENCH_ENV) "$(PY)" bench/bench_sim.py --seed=0
+	test -f $(HELDOUT)/meta/info.json || $(BENCH_ENV) "$(VENV)/bin/srpo-record" \
+		--config_path=datasets/progress_heldout.yaml --dataset.root=$(HELDOUT)
+	$(BENCH_ENV) "$(VENV)/bin/srpo-bench" progress --dataset.root=$(HELDOUT) --seed=0
+	$(BENCH_ENV) "$(VENV)/bin/srpo-bench" online --seed=0
+
 lint: venv
 	"$(VENV)/bin/ruff" check .
 	"$(VENV)/bin/ruff" format --check .
