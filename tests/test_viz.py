@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
 from collections import defaultdict
 from pathlib import Path
 
@@ -114,3 +119,33 @@ def test_missing_progress_file_says_to_run_srpo_score(tmp_path: Path) -> None:
     )
     with pytest.raises(ProgressFileError, match="srpo-score"):
         visualize(VizConfig(dataset=DatasetConfig(root=root), save=tmp_path / "x.rrd"))
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_serve_answers_with_the_web_viewer_on_localhost(
+    scored_dataset: Path, tmp_path: Path
+) -> None:
+    web_port, grpc_port = _free_port(), _free_port()
+    argv = [str(Path(sys.executable).parent / "srpo-viz"), f"--dataset.root={scored_dataset}",
+            "--serve=true", f"--web_port={web_port}", f"--grpc_port={grpc_port}",
+            f"--plots_dir={tmp_path / 'plots'}"]  # fmt: skip
+    server = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=2) as page:
+                    assert page.status == 200 and b"<html" in page.read(4096).lower()
+                    break
+            except OSError:
+                assert server.poll() is None, "srpo-viz --serve exited"
+                assert time.monotonic() < deadline, "no web viewer within 60 s"
+                time.sleep(0.5)
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
