@@ -37,7 +37,9 @@ sysdeps:
 			libegl1 libegl-mesa0 libgl1-mesa-dri libgles2; \
 	fi
 
-$(VENV)/.deps-installed: requirements.lock
+# No prerequisite: the venv's path already carries the lock's hash (a fresh clone's newer file
+# times must not trigger a rebuild).
+$(VENV)/.deps-installed:
 	@test -n "$(PYTHON312)" || { echo "error: Python 3.12 not found (LeRobot 0.6 needs it): install python3.12 or pass PYTHON312=/path/to/python3.12" >&2; exit 1; }
 	@echo "creating $(VENV) with $(PYTHON312)"
 	@rm -rf "$(VENV)" && mkdir -p "$(dir $(VENV))"

@@ -62,7 +62,7 @@ def plot_progress_curves(progress: pd.DataFrame, episodes: pd.DataFrame, path: P
         ax.set_ylim(-0.05, 1.05)
     axes[0].set_ylabel("progress R_t")
     _outcome_legend(axes[-1])
-    fig.suptitle("SRPO progress per episode (green: success, red: failure)", fontsize=10)
+    fig.suptitle("SRPO progress per episode (green: success, red: failure)", fontsize=10, y=1.04)
     return save_figure(fig, path)
 
 
