@@ -27,9 +27,8 @@ from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.metrics import (
     JSD_BINS,
-    average_metrics,
+    metrics_by_task,
     monotonicity,
-    task_metrics,
     temporal_correlation,
 )
 from srpo_lerobot.progress import causal_prefix_embeddings, distances, success_progress
@@ -98,28 +97,15 @@ def balanced_episodes(
 
 def evaluate(result, truths: dict[int, np.ndarray | None]) -> dict:
     """Per-task and averaged benchmark metrics of one scoring result."""
-    per_task = {}
-    for task in sorted({e["task"] for e in result.episodes}):
-        eps = [e for e in result.episodes if e["task"] == task]
-
-        def curves(success: bool, eps=eps):
-            return [
-                result.table["progress"][slice(*e["rows"])].astype(np.float64)
-                for e in eps
-                if e["success"] == success
-            ]
-
-        def gts(success: bool, eps=eps):
-            return [truths[e["episode_index"]] for e in eps if e["success"] == success]
-
-        has_truth = all(truths[e["episode_index"]] is not None for e in eps)
-        per_task[task] = task_metrics(
-            curves(True),
-            curves(False),
-            gts(True) if has_truth else None,
-            gts(False) if has_truth else None,
+    return metrics_by_task(
+        (
+            e["task"],
+            e["success"],
+            result.table["progress"][slice(*e["rows"])],
+            truths[e["episode_index"]],
         )
-    return {"per_task": per_task, "average": average_metrics(per_task)}
+        for e in result.episodes
+    )
 
 
 def measure_scoring(cfg: ScoreConfig, episodes: list[int], work: Path) -> dict:

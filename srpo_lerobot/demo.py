@@ -25,7 +25,7 @@ import draccus
 import pandas as pd
 
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
-from srpo_lerobot.metrics import average_metrics, task_metrics
+from srpo_lerobot.metrics import metrics_by_task
 from srpo_lerobot.weighting import PROGRESS_FILENAME
 
 logger = logging.getLogger(__name__)
@@ -200,20 +200,10 @@ def dataset_progress_metrics(root: Path) -> dict:
     )
     curves = {ep: g["progress"].to_numpy() for ep, g in progress.groupby("episode_index")}
     reader = EpisodeReader(DatasetConfig(root=root))
-    by_task: dict[str, dict[str, list]] = {}
-    for ep in reader.indices:
-        episode = reader.read(ep, decode=False)
-        kind = "success" if episode.success else "failure"
-        lists = by_task.setdefault(
-            episode.task, {"success": [], "failure": [], "success_gt": [], "failure_gt": []}
-        )
-        lists[kind].append(curves[ep])
-        lists[f"{kind}_gt"].append(episode.ground_truth)
-    per_task = {
-        task: task_metrics(v["success"], v["failure"], v["success_gt"], v["failure_gt"])
-        for task, v in by_task.items()
-    }
-    return {"per_task": per_task, "average": average_metrics(per_task)}
+    episodes = (reader.read(ep, decode=False) for ep in reader.indices)
+    return metrics_by_task(
+        (e.task, e.success, curves[e.episode_index], e.ground_truth) for e in episodes
+    )
 
 
 def _fmt_interval(info: dict) -> str:

@@ -14,7 +14,7 @@ Choices the paper leaves open, fixed here:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from scipy.stats import spearmanr
@@ -128,3 +128,27 @@ def average_metrics(per_task: dict[str, dict[str, float]]) -> dict[str, float]:
         values = [m[key] for m in per_task.values() if key in m and not np.isnan(m[key])]
         out[key] = float(np.mean(values)) if values else float("nan")
     return out
+
+
+def metrics_by_task(
+    episodes: Iterable[tuple[str, bool, np.ndarray, np.ndarray | None]],
+) -> dict[str, dict]:
+    """Benchmark metrics of (task, success, progress curve, ground truth or None) episodes, per
+    task and averaged; ground-truth Spearman only for tasks where every episode has a truth."""
+    by_task: dict[str, list[tuple[bool, np.ndarray, np.ndarray | None]]] = {}
+    for task, success, curve, truth in episodes:
+        by_task.setdefault(task, []).append((success, np.asarray(curve, dtype=np.float64), truth))
+    per_task = {}
+    for task, eps in sorted(by_task.items()):
+        has_truth = all(truth is not None for _, _, truth in eps)
+
+        def pick(success: bool, field: int, eps=eps) -> list:
+            return [ep[field] for ep in eps if ep[0] == success]
+
+        per_task[task] = task_metrics(
+            pick(True, 1),
+            pick(False, 1),
+            pick(True, 2) if has_truth else None,
+            pick(False, 2) if has_truth else None,
+        )
+    return {"per_task": per_task, "average": average_metrics(per_task)}
