@@ -1,6 +1,8 @@
 """`XArm7Env`: the gymnasium env around one task (observation/action format in docs/CONTRACTS.md).
 
-One control step holds the 8-D joint-position action for 1/fps s of physics, then renders the
+One control step holds the 8-D joint-position action for 1/fps s of physics (the gripper is an
+open/close device: a command >= 0.5 closes it, so a learned policy's near-0 outputs cannot creep
+it shut), then renders the
 `front` and `wrist` cameras. `render_mode=None` skips the cameras (fast expert tests, IK
 rollouts); the observation then has no "pixels" entry.
 """
@@ -25,6 +27,8 @@ from sim_xarm7.model import (
     load_model,
 )
 from sim_xarm7.tasks import ENV_STATE_DIM, TASKS, Task
+
+GRIPPER_CLOSE_THRESHOLD = 0.5  # gripper commands at or above this close the gripper
 
 
 class XArm7Env(gym.Env):
@@ -121,7 +125,8 @@ class XArm7Env(gym.Env):
             )
         action = np.clip(action, self.action_space.low, self.action_space.high)
         self.data.ctrl[self._arm_ctrl] = action[:7]
-        self.data.ctrl[self._gripper_ctrl] = (1.0 - action[7]) * GRIPPER_MAX_OPENING / 2
+        closed = action[7] >= GRIPPER_CLOSE_THRESHOLD
+        self.data.ctrl[self._gripper_ctrl] = 0.0 if closed else GRIPPER_MAX_OPENING / 2
         self.task.before_step(self._step_count)
         start = time.perf_counter()
         mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
@@ -154,15 +159,21 @@ class XArm7Env(gym.Env):
         self.render_seconds += time.perf_counter() - start
         return image
 
+    def environment_state_values(self) -> np.ndarray:
+        """object_state, then the TCP position, then each task keypoint minus the TCP position."""
+        tcp = self.task.tcp_position()
+        relative = np.asarray(self.task.keypoints(), dtype=float).reshape(-1, 3) - tcp
+        return np.concatenate([self.task.object_state(), tcp, relative.reshape(-1)])
+
     def _observation(self) -> dict[str, Any]:
-        object_state = np.asarray(self.task.object_state(), dtype=np.float32)
-        if object_state.size > ENV_STATE_DIM:
+        values = self.environment_state_values().astype(np.float32)
+        if values.size > ENV_STATE_DIM:
             raise ValueError(
-                f"task {self.task.name!r} returns {object_state.size} state values, more than "
-                f"ENV_STATE_DIM={ENV_STATE_DIM}; shrink its object_state()"
+                f"task {self.task.name!r} reports {values.size} environment-state values, more "
+                f"than ENV_STATE_DIM={ENV_STATE_DIM}; shrink its object_state() or keypoints()"
             )
         environment_state = np.zeros(ENV_STATE_DIM, np.float32)
-        environment_state[: object_state.size] = object_state
+        environment_state[: values.size] = values
         obs: dict[str, Any] = {
             "agent_pos": np.append(self.arm_qpos(), self.gripper_closure()).astype(np.float32),
             "environment_state": environment_state,

@@ -74,6 +74,18 @@ def test_gripper_state_in_agent_pos():
     np.testing.assert_allclose(obs["agent_pos"][:7], env.home_qpos, atol=0.01)
 
 
+def test_gripper_is_open_or_closed_at_the_half_way_command():
+    # A policy's small spurious gripper outputs must not creep the gripper shut.
+    env = XArm7Env("put_apple", render_mode=None)
+    env.reset(seed=0)
+    for _ in range(3):
+        obs, *_ = env.step(np.append(env.home_qpos, 0.45).astype(np.float32))
+    assert obs["agent_pos"][7] == pytest.approx(0.0, abs=0.02)
+    for _ in range(3):
+        obs, *_ = env.step(np.append(env.home_qpos, 0.55).astype(np.float32))
+    assert obs["agent_pos"][7] == pytest.approx(1.0, abs=0.02)
+
+
 def test_no_pixels_without_render_mode():
     env = XArm7Env("put_pear", render_mode=None)
     obs, _ = env.reset(seed=0)
@@ -101,5 +113,11 @@ def test_environment_state_starts_with_the_target_pose(name):
     obs, _ = env.reset(seed=5)
     target = env.task.target
     np.testing.assert_allclose(obs["environment_state"][:7], target.pose, atol=1e-6)
-    used = env.task.object_state().size
+    objects = env.task.object_state().size
+    tcp = obs["environment_state"][objects : objects + 3]
+    np.testing.assert_allclose(tcp, env.task.tcp_position(), atol=1e-6)
+    keypoints = env.task.keypoints()
+    relative = obs["environment_state"][objects + 3 : objects + 3 + keypoints.size]
+    np.testing.assert_allclose(relative, (keypoints - tcp).reshape(-1), atol=1e-5)
+    used = objects + 3 + keypoints.size
     assert np.all(obs["environment_state"][used:] == 0.0)  # zero padding up to ENV_STATE_DIM

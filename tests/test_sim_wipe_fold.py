@@ -102,8 +102,8 @@ def test_reset_is_seeded_and_randomises_the_layout(envs, name):
     assert description
     np.testing.assert_array_equal(state, again["environment_state"])
     assert not np.allclose(state, other["environment_state"])
-    task_values = env.unwrapped.task.object_state().size
-    assert np.all(state[task_values:] == 0)  # zero-padded to the shared size
+    used = env.unwrapped.environment_state_values().size
+    assert np.all(state[used:] == 0)  # zero-padded to the shared size
 
 
 @pytest.fixture(scope="module")

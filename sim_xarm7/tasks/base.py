@@ -112,6 +112,11 @@ class Task(abc.ABC):
         """Privileged object state (poses, ...), at most ENV_STATE_DIM values, target first."""
 
     @abc.abstractmethod
+    def keypoints(self) -> np.ndarray:
+        """(K, 3) task points (where to grasp, where to put) that the env also reports relative to
+        the TCP: learned policies generalise across layouts from these offsets, not raw poses."""
+
+    @abc.abstractmethod
     def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> Expert:
         """The scripted expert for `mode` (one of `supported_modes`)."""
 

@@ -252,6 +252,9 @@ class FoldTowel(Task):
         order = [self.moved_corner, self.target_corner, *FOLD_LINE_CORNERS, GRID * GRID // 2]
         return np.append(v[order].reshape(-1), float(self.pinched_vertex() is not None))
 
+    def keypoints(self) -> np.ndarray:
+        return self.vertices()[[self.moved_corner, self.target_corner]]
+
     def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> FoldTowelExpert:
         from sim_xarm7.experts.fold_towel import FoldTowelExpert  # imports this module
 

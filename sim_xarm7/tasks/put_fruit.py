@@ -196,6 +196,9 @@ class PutFruit(Task):
     def object_state(self) -> np.ndarray:
         return np.concatenate([self.fruits[n].pose for n in self.fruit_names] + [self.plate.pose])
 
+    def keypoints(self) -> np.ndarray:
+        return np.stack([self.grasp_point(), self.place_point(self.target_fruit)])
+
     def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> PickPlaceExpert:
         def pick(fruit: str) -> PickTarget:
             return PickTarget(grasp=lambda: self.grasp_point(fruit), yaw=lambda: 0.0)

@@ -176,6 +176,9 @@ class SelectCard(Task):
         order = [self.target_index] + [i for i in range(len(self.cards)) if i != self.target_index]
         return np.concatenate([self.cards[i].pose for i in order])
 
+    def keypoints(self) -> np.ndarray:
+        return self.grasp_point(self.target)[None]
+
     def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> PickPlaceExpert:
         def pick(card: FreeBody) -> PickTarget:
             return PickTarget(

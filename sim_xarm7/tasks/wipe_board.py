@@ -262,6 +262,9 @@ class WipeBoard(Task):
         remaining = (self.dirt & ~self.erased).astype(float).reshape(-1)
         return np.concatenate([self.eraser.pose, board, [self.clean_fraction()], remaining])
 
+    def keypoints(self) -> np.ndarray:
+        return np.stack([self.grasp_point(), self.dirt_centre()])
+
     def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> WipeBoardExpert:
         from sim_xarm7.experts.wipe_board import WipeBoardExpert  # imports this module
 
