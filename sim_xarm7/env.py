@@ -160,17 +160,20 @@ class XArm7Env(gym.Env):
         return image
 
     def environment_state_values(self) -> np.ndarray:
-        """object_state, then the TCP position, then each task keypoint minus the TCP position."""
+        """The TCP position, then each task keypoint minus the TCP position: what a perception
+        stack would report. Absolute poses of every object (distractors, orientations) are left
+        to info["object_state"]: with them a state policy memorises layouts instead of
+        generalising (MLP over chunks, 210 successes: 14/30 closed loop with them, 30/30 without)."""
         tcp = self.task.tcp_position()
         relative = np.asarray(self.task.keypoints(), dtype=float).reshape(-1, 3) - tcp
-        return np.concatenate([self.task.object_state(), tcp, relative.reshape(-1)])
+        return np.concatenate([tcp, relative.reshape(-1)])
 
     def _observation(self) -> dict[str, Any]:
         values = self.environment_state_values().astype(np.float32)
         if values.size > ENV_STATE_DIM:
             raise ValueError(
                 f"task {self.task.name!r} reports {values.size} environment-state values, more "
-                f"than ENV_STATE_DIM={ENV_STATE_DIM}; shrink its object_state() or keypoints()"
+                f"than ENV_STATE_DIM={ENV_STATE_DIM}; give it fewer keypoints()"
             )
         environment_state = np.zeros(ENV_STATE_DIM, np.float32)
         environment_state[: values.size] = values
@@ -184,4 +187,9 @@ class XArm7Env(gym.Env):
 
     def _info(self) -> dict[str, Any]:
         is_success, progress, stage = self.task.evaluate()
-        return {"is_success": is_success, "progress": progress, "stage": stage}
+        return {
+            "is_success": is_success,
+            "progress": progress,
+            "stage": stage,
+            "object_state": np.asarray(self.task.object_state(), dtype=np.float32),
+        }

@@ -108,16 +108,13 @@ def test_bad_input_is_rejected_with_a_clear_error():
 
 
 @pytest.mark.parametrize("name", CORE_TASKS)
-def test_environment_state_starts_with_the_target_pose(name):
+def test_environment_state_is_tcp_and_keypoints_relative_to_it(name):
     env = XArm7Env(name, render_mode=None)
-    obs, _ = env.reset(seed=5)
-    target = env.task.target
-    np.testing.assert_allclose(obs["environment_state"][:7], target.pose, atol=1e-6)
-    objects = env.task.object_state().size
-    tcp = obs["environment_state"][objects : objects + 3]
-    np.testing.assert_allclose(tcp, env.task.tcp_position(), atol=1e-6)
+    obs, info = env.reset(seed=5)
+    np.testing.assert_allclose(info["object_state"][:7], env.task.target.pose, atol=1e-6)
+    state = obs["environment_state"]
+    tcp = env.task.tcp_position()
+    np.testing.assert_allclose(state[:3], tcp, atol=1e-6)
     keypoints = env.task.keypoints()
-    relative = obs["environment_state"][objects + 3 : objects + 3 + keypoints.size]
-    np.testing.assert_allclose(relative, (keypoints - tcp).reshape(-1), atol=1e-5)
-    used = objects + 3 + keypoints.size
-    assert np.all(obs["environment_state"][used:] == 0.0)  # zero padding up to ENV_STATE_DIM
+    np.testing.assert_allclose(state[3 : 3 + keypoints.size], (keypoints - tcp).reshape(-1), atol=1e-5)
+    assert np.all(state[3 + keypoints.size :] == 0.0)  # zero padding up to ENV_STATE_DIM

@@ -177,7 +177,9 @@ class SelectCard(Task):
         return np.concatenate([self.cards[i].pose for i in order])
 
     def keypoints(self) -> np.ndarray:
-        return self.grasp_point(self.target)[None]
+        """The grasp point and a point 3 cm from it along the grasp yaw (the card's orientation)."""
+        grasp, yaw = self.grasp_point(self.target), self.grasp_yaw(self.target)
+        return np.stack([grasp, grasp + 0.03 * np.array([np.cos(yaw), np.sin(yaw), 0.0])])
 
     def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> PickPlaceExpert:
         def pick(card: FreeBody) -> PickTarget:
