@@ -4,13 +4,24 @@ python -m srpo_lerobot.bench progress --dataset.root=DIR --seed=0
 """
 
 import importlib
+import logging
+import os
+import subprocess
 import sys
 
 # benchmark name -> module whose `main()` runs it (parsing the remaining command line)
 BENCHMARKS: dict[str, str] = {
     "progress": "srpo_lerobot.bench_progress",
     "online": "srpo_lerobot.bench_online",
+    "policy": "srpo_lerobot.bench_policy",
 }
+
+
+def run_cli(module: str, args: list[str]) -> None:
+    """A project CLI in a fresh process (LeRobot's parsers read sys.argv)."""
+    command = [sys.executable, "-m", module, *args]
+    logging.getLogger(__name__).info("running %s", " ".join(command))
+    subprocess.run(command, check=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})
 
 
 def main() -> None:

@@ -16,7 +16,6 @@ the one-shot policy itself), null if none did. Writes bench/results/online.json.
 import json
 import logging
 import os
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -26,6 +25,7 @@ import numpy as np
 from lerobot.configs import PreTrainedConfig, parser
 
 from sim_xarm7.recording import plan_episode
+from srpo_lerobot.bench import run_cli
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.online import LOG_FILE, OnlineConfig, run_online
@@ -58,13 +58,6 @@ class OnlineBenchConfig:
     groups_per_round: int = 4
     initial_states: int = 4
     num_workers: int = 2
-
-
-def run_cli(module: str, args: list[str]) -> None:
-    """A project CLI in a fresh process (LeRobot's parsers read sys.argv)."""
-    command = [sys.executable, "-m", module, *args]
-    logger.info("running %s", " ".join(command))
-    subprocess.run(command, check=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})
 
 
 def one_shot_checkpoint(cfg: OnlineBenchConfig, task: str, work: Path) -> Path:

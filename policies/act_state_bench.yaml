@@ -1,0 +1,24 @@
+# The policy benchmark's ACT (srpo-bench policy): state only (observation.state +
+# observation.environment_state, whose TCP-relative keypoints make layouts learnable), 10-step
+# chunks of which 5 are executed before re-planning, lr 3e-4 (ACT's 1e-5 default is for a
+# pretrained backbone: 1e-4 gave 4/30, 3e-4 18/30 for filtered BC on put_apple, 30 eval episodes).
+#   srpo-train --config_path=policies/act_state_bench.yaml --dataset.root=DIR --weighting=awr --output_dir=OUT --seed=S
+policy:
+  type: act
+  device: cpu
+  chunk_size: 10
+  n_action_steps: 5
+  dim_model: 128
+  dim_feedforward: 512
+  n_heads: 4
+  n_encoder_layers: 2
+  n_decoder_layers: 1
+  n_vae_encoder_layers: 2
+  latent_dim: 16
+  optimizer_lr: 3.0e-4
+input_features: [observation.state, observation.environment_state]
+weighting: awr
+batch_size: 64
+steps: 3000
+save_freq: 1000
+log_freq: 100

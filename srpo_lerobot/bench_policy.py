@@ -1,0 +1,273 @@
+"""srpo-bench policy: AWR with SRPO advantages vs behaviour cloning vs filtered BC, same seeds.
+
+    python -m srpo_lerobot.bench policy --seed=0 [--tasks='[put_apple,select_card]']
+
+Per task: (1) record a mixed dataset with srpo-record's default mix (7:3 successes including
+pauses and regrasps : failures of five kinds); (2) score it with srpo-score (embedded world
+model, fitted on the dataset's own frames, no labels); (3) for every arm (awr, bc, filtered_bc)
+and training seed, train the recipe's policy with srpo-train and (4) evaluate it with srpo-eval
+on the same evaluation seeds for every arm. Every stage skips what is on disk and interrupted
+training resumes, so a stopped benchmark continues. An arm's success rate pools its seeds'
+episodes, with a 95 % Wilson interval. Besides the results the JSON says where the AWR weights
+went (mean weight per expert mode), which is what decides whether AWR can beat BC.
+Writes bench/results/policy.json and bench/results/policy.md.
+"""
+
+import json
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from lerobot.configs import parser
+from lerobot.datasets import LeRobotDatasetMetadata
+
+from srpo_lerobot.bench import run_cli
+from srpo_lerobot.eval import EVAL_INFO_FILENAME, wilson_interval
+from srpo_lerobot.weighting import PROGRESS_FILENAME, AWRConfig, awr_weights
+
+logger = logging.getLogger(__name__)
+
+REPO = Path(__file__).resolve().parents[1]
+ARMS = ("awr", "bc", "filtered_bc")
+
+
+@dataclass
+class PolicyBenchConfig:
+    tasks: list[str] = field(default_factory=lambda: ["put_apple", "select_card"])
+    arms: list[str] = field(default_factory=lambda: list(ARMS))
+    # Training seeds per arm; the dataset is recorded with --seed.
+    train_seeds: list[int] = field(default_factory=lambda: [0, 1])
+    seed: int = 0
+    # Episodes per task dataset (srpo-record's default failure mix).
+    num_episodes: int = 300
+    # Evaluation episodes per trained policy; every arm and seed is evaluated on the same seeds.
+    eval_episodes: int = 100
+    # srpo-eval's --seed: episode i uses env seed eval_seed + i, away from the recording's seeds
+    # and from the validation seeds 100000-100029 the recipe's learning rate was chosen on.
+    eval_seed: int = 200_000
+    policy_recipe: Path = REPO / "policies" / "act_state_bench.yaml"
+    # Extra srpo-score / srpo-train flags (e.g. --encoder.steps=..., --steps=...). The default
+    # scores chunk increments R_{t+10} - R_t, matching the recipe's 10-action chunks.
+    score_args: list[str] = field(default_factory=lambda: ["--advantage.horizon=10"])
+    train_args: list[str] = field(default_factory=list)
+    work_dir: Path = Path("outputs/bench_policy")
+    output: Path = Path("bench/results/policy.json")
+    num_workers: int = 2
+
+
+def timed(work: Path, key: str, run) -> float:
+    """Run `run()` once and keep its wall time in WORK/timings/KEY.json; later calls reuse it.
+
+    One file per stage, so bench processes running different arms of a task never race."""
+    path = work / "timings" / f"{key}.json"
+    if not path.is_file():
+        start = time.perf_counter()
+        run()
+        write_atomically(path, json.dumps({"wall_s": time.perf_counter() - start}))
+    return stage_seconds(work, key)
+
+
+def stage_seconds(work: Path, key: str) -> float:
+    return float(json.loads((work / "timings" / f"{key}.json").read_text())["wall_s"])
+
+
+def record_and_score(cfg: PolicyBenchConfig, task: str, work: Path) -> Path:
+    dataset = work / "dataset"
+
+    def record() -> None:
+        resume = ["--resume=true"] if (dataset / "meta" / "info.json").is_file() else []
+        run_cli(
+            "srpo_lerobot.record",
+            [
+                f"--task={task}",
+                f"--num_episodes={cfg.num_episodes}",
+                f"--dataset.root={dataset}",
+                f"--seed={cfg.seed}",
+                f"--num_workers={cfg.num_workers}",
+                *resume,
+            ],
+        )
+
+    def score() -> None:
+        run_cli(
+            "srpo_lerobot.score",
+            [f"--dataset.root={dataset}", f"--seed={cfg.seed}", *cfg.score_args],
+        )
+
+    timed(work, "record", record)
+    timed(work, "score", score)
+    return dataset
+
+
+def train_and_eval(
+    cfg: PolicyBenchConfig, task: str, dataset: Path, arm: str, seed: int, work: Path
+) -> tuple[dict, float]:
+    """One arm at one training seed: (eval_info aggregated, train + eval wall time)."""
+    run = work / f"{arm}_seed{seed}"
+    checkpoint = run / "train" / "checkpoints" / "last" / "pretrained_model"
+
+    def train() -> None:
+        resume = ["--resume=true"] if (run / "train" / "checkpoints" / "last").is_dir() else []
+        run_cli(
+            "srpo_lerobot.train",
+            [
+                f"--config_path={cfg.policy_recipe}",
+                f"--dataset.root={dataset}",
+                f"--weighting={arm}",
+                f"--output_dir={run / 'train'}",
+                f"--seed={seed}",
+                *cfg.train_args,
+                *resume,
+            ],
+        )
+
+    def evaluate() -> None:
+        run_cli(
+            "srpo_lerobot.eval",
+            [
+                f"--policy.path={checkpoint}",
+                f"--task={task}",
+                f"--num_episodes={cfg.eval_episodes}",
+                f"--seed={cfg.eval_seed}",
+                f"--num_workers={cfg.num_workers}",
+                f"--output_dir={run / 'eval'}",
+            ],
+        )
+
+    wall = timed(work, f"train_{arm}_seed{seed}", train)
+    wall += timed(work, f"eval_{arm}_seed{seed}", evaluate)
+    info = json.loads((run / "eval" / EVAL_INFO_FILENAME).read_text())
+    return info, wall
+
+
+def final_stages(info: dict) -> dict[str, int]:
+    """How the evaluation episodes ended (sim stage), e.g. how many stalled before grasping."""
+    stages = pd.Series([e["final_stage"] for e in info["per_episode"]])
+    return {str(k): int(v) for k, v in stages.value_counts().sort_index().items()}
+
+
+def weights_by_mode(dataset: Path) -> dict[str, dict[str, float]]:
+    """Mean AWR weight and share of all weight per expert mode: what AWR imitates."""
+    meta = LeRobotDatasetMetadata(f"local/{dataset.name}", root=dataset)
+    progress = pd.read_parquet(dataset / PROGRESS_FILENAME)
+    episodes = meta.episodes.to_pandas()[["episode_index", "expert_mode", "success"]]
+    frames = progress.merge(episodes, on="episode_index")
+    awr = AWRConfig()
+    frames["weight"] = awr_weights(frames["advantage"].to_numpy(), awr.beta, awr.max_weight)
+    total = frames["weight"].sum()
+    return {
+        str(mode): {
+            "frames": len(group),
+            "mean_weight": float(group["weight"].mean()),
+            "weight_share": float(group["weight"].sum() / total),
+            "frame_share": float(len(group) / len(frames)),
+        }
+        for mode, group in frames.groupby("expert_mode")
+    }
+
+
+def markdown(results: dict, command: str) -> str:
+    lines = [
+        "# Policy benchmark (`srpo-bench policy`)",
+        "",
+        f"`{command}`",
+        "",
+        "| task | arm | success [95 % Wilson] | episodes | per seed | wall time |",
+        "|---|---|---|---|---|---|",
+    ]
+    for task, arms in results.items():
+        for arm in ARMS:
+            if arm not in arms:
+                continue
+            r = arms[arm]
+            lo, hi = r["ci95"]
+            per_seed = ", ".join(f"{s:.0%}" for s in r["success_by_seed"])
+            lines.append(
+                f"| {task} | {arm} | {r['success_rate']:.1%} [{lo:.1%}, {hi:.1%}] | "
+                f"{r['n_episodes']} | {per_seed} | {r['wall_time_s'] / 60:.1f} min |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def summarise_arm(infos: list[dict], seeds: list[int], wall: float) -> dict:
+    successes = sum(i["aggregated"]["successes"] for i in infos)
+    episodes = sum(i["aggregated"]["num_episodes"] for i in infos)
+    stages: dict[str, int] = {}
+    for info in infos:
+        for stage, count in final_stages(info).items():
+            stages[stage] = stages.get(stage, 0) + count
+    return {
+        "success_rate": successes / episodes,
+        "ci95": list(wilson_interval(successes, episodes)),
+        "n_episodes": episodes,
+        "seeds": seeds,
+        "wall_time_s": wall,
+        "success_by_seed": [i["aggregated"]["success_rate"] for i in infos],
+        "mean_final_progress": float(
+            np.mean([i["aggregated"]["mean_final_progress"] for i in infos])
+        ),
+        "final_stages": stages,
+    }
+
+
+def write_atomically(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+@parser.wrap()
+def main(cfg: PolicyBenchConfig) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    unknown = sorted(set(cfg.arms) - set(ARMS))
+    if unknown:
+        raise ValueError(f"unknown arm(s) {unknown}; choose from {', '.join(ARMS)}")
+    command = "python -m srpo_lerobot.bench policy " + " ".join(sys.argv[1:])
+    results: dict = {}
+    analysis: dict = {}
+    for task in cfg.tasks:
+        work = cfg.work_dir / task
+        dataset = record_and_score(cfg, task, work)
+        results[task] = {}
+        for arm in cfg.arms:
+            infos, wall = [], 0.0
+            for seed in cfg.train_seeds:
+                info, seconds = train_and_eval(cfg, task, dataset, arm, seed, work)
+                infos.append(info)
+                wall += seconds
+            results[task][arm] = summarise_arm(infos, list(cfg.train_seeds), wall)
+            r = results[task][arm]
+            print(f"{task} {arm}: {r['success_rate']:.1%} {r['ci95']} over {r['n_episodes']}")
+        analysis[task] = {
+            "command": command,
+            "awr_weights_by_expert_mode": weights_by_mode(dataset),
+            "record_s": stage_seconds(work, "record"),
+            "score_s": stage_seconds(work, "score"),
+        }
+    # Tasks benchmarked by an earlier run (e.g. one task at a time) are kept.
+    earlier = json.loads(cfg.output.read_text()) if cfg.output.is_file() else {}
+    meta = earlier.pop("_meta", {})
+    analysis = {**meta.get("analysis", {}), **analysis}
+    results = {**earlier, **results}
+    payload = {
+        **results,
+        "_meta": {
+            "command": command,
+            "policy_recipe": str(cfg.policy_recipe.relative_to(REPO)),
+            "train_args": cfg.train_args,
+            "eval_seed": cfg.eval_seed,
+            "num_episodes": cfg.num_episodes,
+            "device": "cpu",
+            "cpu_count": os.cpu_count(),
+            "analysis": analysis,
+        },
+    }
+    write_atomically(cfg.output, json.dumps(payload, indent=2))
+    write_atomically(cfg.output.with_suffix(".md"), markdown(results, command))
+    print(f"wrote {cfg.output} and {cfg.output.with_suffix('.md')}")

@@ -1,0 +1,61 @@
+"""srpo-bench policy end to end on a tiny recipe: schema, pooled intervals, reuse of finished work."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from srpo_lerobot import bench_policy
+from srpo_lerobot.eval import wilson_interval
+
+
+def _run(monkeypatch: pytest.MonkeyPatch, work: Path, output: Path) -> dict:
+    argv = [
+        "srpo-bench-policy",
+        "--tasks=[put_apple]",
+        "--arms=[awr,bc]",
+        "--train_seeds=[0]",
+        "--num_episodes=4",
+        "--eval_episodes=2",
+        "--score_args=[--encoder.type=world_model,--encoder.steps=20,--encoder.batch_pairs=8]",
+        "--train_args=[--steps=4,--batch_size=4,--save_freq=4,--log_freq=2]",
+        f"--work_dir={work}",
+        f"--output={output}",
+        "--num_workers=0",
+    ]
+    monkeypatch.setattr(sys, "argv", argv)
+    bench_policy.main()
+    return json.loads(output.read_text())
+
+
+def test_policy_bench_writes_the_schema_and_reuses_finished_work(tmp_path, monkeypatch):
+    work, output = tmp_path / "work", tmp_path / "results" / "policy.json"
+    results = _run(monkeypatch, work, output)
+    arms = results["put_apple"]
+    assert set(arms) == {"awr", "bc"}
+    for arm in arms.values():
+        assert arm["n_episodes"] == 2 and arm["seeds"] == [0]
+        successes = round(arm["success_rate"] * arm["n_episodes"])
+        assert arm["ci95"] == pytest.approx(list(wilson_interval(successes, 2)))
+        assert arm["wall_time_s"] > 0
+        assert sum(arm["final_stages"].values()) == 2
+    shares = results["_meta"]["analysis"]["put_apple"]["awr_weights_by_expert_mode"]
+    assert sum(m["weight_share"] for m in shares.values()) == pytest.approx(1.0)
+    assert sum(m["frame_share"] for m in shares.values()) == pytest.approx(1.0)
+    table = output.with_suffix(".md").read_text()
+    assert "| put_apple | awr |" in table and "| put_apple | bc |" in table
+
+    checkpoint = work / "put_apple" / "awr_seed0" / "train" / "checkpoints" / "last"
+    trained_at = checkpoint.stat().st_mtime_ns
+    again = _run(monkeypatch, work, output)
+    assert checkpoint.stat().st_mtime_ns == trained_at, "a finished arm is not retrained"
+    assert again["put_apple"] == results["put_apple"]
+
+
+def test_unknown_arm_is_refused(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["x", "--arms=[awr,dagger]", f"--work_dir={tmp_path}"])
+    with pytest.raises(ValueError, match="unknown arm.*dagger"):
+        bench_policy.main()
