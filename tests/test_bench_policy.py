@@ -57,5 +57,5 @@ def test_policy_bench_writes_the_schema_and_reuses_finished_work(tmp_path, monke
 
 def test_unknown_arm_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "argv", ["x", "--arms=[awr,dagger]", f"--work_dir={tmp_path}"])
-    with pytest.raises(ValueError, match="unknown arm.*dagger"):
+    with pytest.raises(ValueError, match=r"unknown arm.*dagger"):
         bench_policy.main()
