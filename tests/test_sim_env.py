@@ -116,5 +116,7 @@ def test_environment_state_is_tcp_and_keypoints_relative_to_it(name):
     tcp = env.task.tcp_position()
     np.testing.assert_allclose(state[:3], tcp, atol=1e-6)
     keypoints = env.task.keypoints()
-    np.testing.assert_allclose(state[3 : 3 + keypoints.size], (keypoints - tcp).reshape(-1), atol=1e-5)
+    np.testing.assert_allclose(
+        state[3 : 3 + keypoints.size], (keypoints - tcp).reshape(-1), atol=1e-5
+    )
     assert np.all(state[3 + keypoints.size :] == 0.0)  # zero padding up to ENV_STATE_DIM
