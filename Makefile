@@ -74,6 +74,7 @@ bench: venv
 	test -f $(HELDOUT)/meta/info.json || $(BENCH_ENV) "$(VENV)/bin/srpo-record" \
 		--config_path=datasets/progress_heldout.yaml --dataset.root=$(HELDOUT)
 	$(BENCH_ENV) "$(VENV)/bin/srpo-bench" progress --dataset.root=$(HELDOUT) --seed=0
+	$(BENCH_ENV) "$(VENV)/bin/srpo-bench" policy --seed=0
 	$(BENCH_ENV) "$(VENV)/bin/srpo-bench" online --seed=0
 
 lint: venv
