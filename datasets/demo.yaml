@@ -1,8 +1,9 @@
 # The srpo-demo dataset (srpo_lerobot/demo.py): one task, the paper's failure mix, enough failures
-# (~30) for progress-weighted training to have something to reweight; a few minutes on 2 cores.
+# (~60) for progress-weighted training to have something to reweight, and enough successes
+# (~140) for state ACT to generalise over layouts; a few minutes on 2 cores.
 #   srpo-record --config_path=datasets/demo.yaml --dataset.root=outputs/demo/dataset --seed=0
 task: put_apple
-num_episodes: 100
+num_episodes: 200
 image_size: 96
 fps: 10
 seed: 0

@@ -1,7 +1,7 @@
 """srpo-demo: the whole offline SRPO pipeline on the embedded default, as a newcomer's first run.
 
 Each stage is one of the real commands (srpo-record, srpo-score, srpo-train, srpo-eval,
-srpo-viz) run with the demo recipes (`datasets/demo.yaml`, `policies/act_state_demo.yaml`);
+srpo-viz) run with the demo recipes (`datasets/demo.yaml`, `policies/act_state_bench.yaml`);
 this module only sequences them and writes `report.md`. A stage whose command line is unchanged
 and whose outputs exist is reused, so a re-run after an interruption continues where it stopped.
 
@@ -38,15 +38,16 @@ class DemoConfig:
     output_dir: Path = Path("outputs/demo")
     # Dataset recipe for srpo-record and policy recipe for srpo-train (paths relative to the repo).
     dataset_recipe: Path = REPO / "datasets" / "demo.yaml"
-    policy_recipe: Path = REPO / "policies" / "act_state_demo.yaml"
+    policy_recipe: Path = REPO / "policies" / "act_state_bench.yaml"
     task: str = "put_apple"
     # Weightings trained and compared, in report order (bc is the baseline AWR must beat).
     arms: list[str] = field(default_factory=lambda: ["awr", "bc"])
     eval_episodes: int = 50
     # Encoder fitted inside srpo-score (the embedded world model by default).
     encoder: str = "world_model"
-    # Extra srpo-score options, e.g. ["--encoder.steps=300"] for a quicker world-model fit.
-    score_args: list[str] = field(default_factory=list)
+    # Extra srpo-score options, e.g. "--encoder.steps=300" for a quicker world-model fit. The
+    # default scores chunk increments R_{t+10} - R_t, matching the recipe's 10-action chunks.
+    score_args: list[str] = field(default_factory=lambda: ["--advantage.horizon=10"])
     seed: int = 0
     # Redo every stage, discarding earlier outputs.
     force: bool = False
