@@ -233,7 +233,7 @@ def _interrupt_after_first_commit(root: Path, committed: threading.Event) -> Non
 
 def test_interrupted_recording_keeps_saved_episodes_and_resume_completes(tmp_path):
     root = tmp_path / "dataset"
-    target = 4
+    target = 8  # leaves the watcher thread seconds to interrupt, even on a loaded machine
     clean = {"clean": 1.0}
     # Ctrl-C after the first commit: the run saves what it has and the dataset loads as is.
     committed = threading.Event()
