@@ -171,6 +171,21 @@ def weights_by_mode(dataset: Path) -> dict[str, dict[str, float]]:
     }
 
 
+def goals(arms: dict) -> dict[str, bool]:
+    """Issue 5's goals for one task: AWR above BC with disjoint 95 % intervals, and not below
+    filtered BC (intervals overlap or AWR higher)."""
+    verdict = {}
+    if {"awr", "bc"} <= set(arms):
+        verdict["awr_above_bc_disjoint_ci"] = arms["awr"]["ci95"][0] > arms["bc"]["ci95"][1]
+    if {"awr", "filtered_bc"} <= set(arms):
+        verdict["awr_not_below_filtered_bc"] = (
+            arms["awr"]["ci95"][1] >= arms["filtered_bc"]["ci95"][0]
+        )
+    if "awr" in arms:
+        verdict["awr_at_least_90_percent"] = arms["awr"]["success_rate"] >= 0.9
+    return verdict
+
+
 def markdown(results: dict, command: str) -> str:
     lines = [
         "# Policy benchmark (`srpo-bench policy`)",
@@ -191,6 +206,10 @@ def markdown(results: dict, command: str) -> str:
                 f"| {task} | {arm} | {r['success_rate']:.1%} [{lo:.1%}, {hi:.1%}] | "
                 f"{r['n_episodes']} | {per_seed} | {r['wall_time_s'] / 60:.1f} min |"
             )
+    lines += ["", "Goals (issue 5):", ""]
+    for task, arms in results.items():
+        met = ", ".join(f"{name}: {'yes' if ok else 'NO'}" for name, ok in goals(arms).items())
+        lines.append(f"- {task}: {met}")
     return "\n".join(lines) + "\n"
 
 
@@ -266,6 +285,7 @@ def main(cfg: PolicyBenchConfig) -> None:
             "device": "cpu",
             "cpu_count": os.cpu_count(),
             "analysis": analysis,
+            "goals": {task: goals(arms) for task, arms in results.items()},
         },
     }
     write_atomically(cfg.output, json.dumps(payload, indent=2))
