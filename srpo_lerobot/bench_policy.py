@@ -26,6 +26,7 @@ import pandas as pd
 from lerobot.configs import parser
 from lerobot.datasets import LeRobotDatasetMetadata
 
+from sim_xarm7.tasks import TASKS
 from srpo_lerobot.bench import run_cli
 from srpo_lerobot.eval import EVAL_INFO_FILENAME, wilson_interval
 from srpo_lerobot.weighting import PROGRESS_FILENAME, AWRConfig, awr_weights
@@ -151,14 +152,20 @@ def final_stages(info: dict) -> dict[str, int]:
     return {str(k): int(v) for k, v in stages.value_counts().sort_index().items()}
 
 
-def weights_by_mode(dataset: Path) -> dict[str, dict[str, float]]:
-    """Mean AWR weight and share of all weight per expert mode: what AWR imitates."""
+def frames_with_weights(dataset: Path) -> pd.DataFrame:
+    """The progress file's frames with their episode's mode and outcome and the default AWR weight."""
     meta = LeRobotDatasetMetadata(f"local/{dataset.name}", root=dataset)
     progress = pd.read_parquet(dataset / PROGRESS_FILENAME)
     episodes = meta.episodes.to_pandas()[["episode_index", "expert_mode", "success"]]
     frames = progress.merge(episodes, on="episode_index")
     awr = AWRConfig()
     frames["weight"] = awr_weights(frames["advantage"].to_numpy(), awr.beta, awr.max_weight)
+    return frames
+
+
+def weights_by_mode(dataset: Path) -> dict[str, dict[str, float]]:
+    """Mean AWR weight and share of all weight per expert mode: what AWR imitates."""
+    frames = frames_with_weights(dataset)
     total = frames["weight"].sum()
     return {
         str(mode): {
@@ -184,6 +191,21 @@ def goals(arms: dict) -> dict[str, bool]:
     if "awr" in arms:
         verdict["awr_at_least_90_percent"] = arms["awr"]["success_rate"] >= 0.9
     return verdict
+
+
+def weights_by_stage(dataset: Path, task: str) -> dict[str, float]:
+    """Mean AWR weight of successful episodes' frames per ground-truth sim stage: whether the
+    progress model rewards the grasp as much as the approach."""
+    stages = ("start", *TASKS[task].stages)
+    columns = ["index", "sim.progress"]
+    data = pd.concat(pd.read_parquet(f, columns=columns) for f in dataset.glob("data/*/*.parquet"))
+    frames = frames_with_weights(dataset).merge(data, on="index")
+    frames = frames[frames["success"]]
+    progress = np.asarray(frames["sim.progress"].tolist(), dtype=float).reshape(-1)
+    stage = np.minimum((progress * (len(stages) - 1)).astype(int), len(stages) - 2)
+    return {
+        stages[k]: float(frames["weight"].to_numpy()[stage == k].mean()) for k in np.unique(stage)
+    }
 
 
 def markdown(results: dict, command: str) -> str:
@@ -266,6 +288,7 @@ def main(cfg: PolicyBenchConfig) -> None:
         analysis[task] = {
             "command": command,
             "awr_weights_by_expert_mode": weights_by_mode(dataset),
+            "awr_weight_of_successes_by_sim_stage": weights_by_stage(dataset, task),
             "record_s": stage_seconds(work, "record"),
             "score_s": stage_seconds(work, "score"),
         }
