@@ -30,8 +30,6 @@ from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.online import LOG_FILE, OnlineConfig, run_online
 
-logger = logging.getLogger(__name__)
-
 ONE_SHOT_RECIPE = Path(__file__).resolve().parents[1] / "policies" / "srpo_tokens_one_shot.yaml"
 METHODS = {"srpo": "srpo", "grpo": "binary"}  # result key -> --reward
 THRESHOLDS = (0.8, 0.9)

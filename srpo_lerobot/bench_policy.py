@@ -31,8 +31,6 @@ from srpo_lerobot.bench import run_cli
 from srpo_lerobot.eval import EVAL_INFO_FILENAME, wilson_interval
 from srpo_lerobot.weighting import PROGRESS_FILENAME, AWRConfig, awr_weights
 
-logger = logging.getLogger(__name__)
-
 REPO = Path(__file__).resolve().parents[1]
 ARMS = ("awr", "bc", "filtered_bc")
 
