@@ -26,7 +26,7 @@ from sim_xarm7.recording import (
     validate_mix,
 )
 from sim_xarm7.tasks import TASKS
-from srpo_lerobot.checkpointed_dataset import STATE_PATH
+from srpo_lerobot.checkpointed_dataset import STATE_PATH, CheckpointedDataset
 from srpo_lerobot.record import (
     RecordConfig,
     RecordDatasetConfig,
@@ -222,27 +222,25 @@ def _read_count(path: Path, key: str) -> int:
         return 0
 
 
-def _interrupt_after_first_commit(root: Path, committed: threading.Event) -> None:
-    """Ctrl-C this process once the recording under `root` has committed an episode."""
-    deadline = time.monotonic() + 120
-    while _read_count(root / STATE_PATH, "episodes") < 1 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    committed.set()
-    os.kill(os.getpid(), signal.SIGINT)
-
-
-def test_interrupted_recording_keeps_saved_episodes_and_resume_completes(tmp_path):
+def test_interrupted_recording_keeps_saved_episodes_and_resume_completes(tmp_path, monkeypatch):
     root = tmp_path / "dataset"
-    target = 8  # leaves the watcher thread seconds to interrupt, even on a loaded machine
+    target = 4
     clean = {"clean": 1.0}
-    # Ctrl-C after the first commit: the run saves what it has and the dataset loads as is.
+    # Ctrl-C after the first commit: the run saves what it has and the dataset loads as is. The
+    # SIGINT is sent from inside the recording loop, so it cannot miss its moment on a slow machine.
     committed = threading.Event()
-    watcher = threading.Thread(
-        target=_interrupt_after_first_commit, args=(root, committed), daemon=True
-    )
-    watcher.start()
+    add_episode = CheckpointedDataset.add_episode
+
+    def add_episode_then_ctrl_c(self, *args, **kwargs):
+        add_episode(self, *args, **kwargs)
+        if self.committed_episodes >= 1 and not committed.is_set():
+            committed.set()
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(CheckpointedDataset, "add_episode", add_episode_then_ctrl_c)
     with pytest.raises(KeyboardInterrupt):
         record(config(root, num_episodes=target, mix=clean, commit_every=1))
+    monkeypatch.undo()
     assert committed.is_set()
     saved = LeRobotDataset("local/sim_xarm7", root=root, video_backend="pyav").num_episodes
     assert 1 <= saved < target
