@@ -161,7 +161,11 @@ def record_into(
     outcomes: Counter[tuple[str, str, bool]] = Counter()
     frames = 0
     start = time.perf_counter()
-    previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    # Ctrl-C and kill both stop the run cleanly, whatever handler an imported library installed.
+    previous = {
+        sig: signal.signal(sig, _raise_keyboard_interrupt)
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
     progress = tqdm(
         total=cfg.num_episodes,
         initial=start_index,
@@ -192,7 +196,8 @@ def record_into(
             progress.update()
     finally:
         progress.close()
-        signal.signal(signal.SIGTERM, previous_sigterm)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         writer.commit(reopen=False)  # an interrupted run still keeps every saved episode
     wall = time.perf_counter() - start
     episodes = sum(outcomes.values())
