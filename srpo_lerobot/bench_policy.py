@@ -28,6 +28,7 @@ from lerobot.datasets import LeRobotDatasetMetadata
 
 from sim_xarm7.tasks import TASKS
 from srpo_lerobot.bench import run_cli
+from srpo_lerobot.checkpointed_dataset import write_atomically
 from srpo_lerobot.eval import EVAL_INFO_FILENAME, wilson_interval
 from srpo_lerobot.weighting import PROGRESS_FILENAME, AWRConfig, awr_weights
 
@@ -67,7 +68,8 @@ def timed(work: Path, key: str, run) -> float:
     if not path.is_file():
         start = time.perf_counter()
         run()
-        write_atomically(path, json.dumps({"wall_s": time.perf_counter() - start}))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomically(path, json.dumps({"wall_s": time.perf_counter() - start}).encode())
     return stage_seconds(work, key)
 
 
@@ -254,13 +256,6 @@ def summarise_arm(infos: list[dict], seeds: list[int], wall: float) -> dict:
     }
 
 
-def write_atomically(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 @parser.wrap()
 def main(cfg: PolicyBenchConfig) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -309,6 +304,7 @@ def main(cfg: PolicyBenchConfig) -> None:
             "goals": {task: goals(arms) for task, arms in results.items()},
         },
     }
-    write_atomically(cfg.output, json.dumps(payload, indent=2))
-    write_atomically(cfg.output.with_suffix(".md"), markdown(results, command))
+    cfg.output.parent.mkdir(parents=True, exist_ok=True)
+    write_atomically(cfg.output, json.dumps(payload, indent=2).encode())
+    write_atomically(cfg.output.with_suffix(".md"), markdown(results, command).encode())
     print(f"wrote {cfg.output} and {cfg.output.with_suffix('.md')}")
