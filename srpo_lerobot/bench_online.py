@@ -14,7 +14,6 @@ the one-shot policy itself), null if none did. Writes bench/results/online.json.
 """
 
 import json
-import logging
 import os
 import sys
 import time
@@ -26,6 +25,7 @@ from lerobot.configs import PreTrainedConfig, parser
 
 from sim_xarm7.recording import plan_episode
 from srpo_lerobot.bench import run_cli
+from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.online import LOG_FILE, OnlineConfig, run_online
@@ -166,7 +166,7 @@ def run_method(
 
 @parser.wrap()
 def main(cfg: OnlineBenchConfig) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    configure_logging()
     results: dict = {}
     began = time.perf_counter()
     for task in cfg.tasks:

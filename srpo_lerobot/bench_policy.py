@@ -14,7 +14,6 @@ Writes bench/results/policy.json and bench/results/policy.md.
 """
 
 import json
-import logging
 import os
 import sys
 import time
@@ -29,6 +28,7 @@ from lerobot.datasets import LeRobotDatasetMetadata
 from sim_xarm7.tasks import TASKS
 from srpo_lerobot.bench import run_cli
 from srpo_lerobot.checkpointed_dataset import write_atomically
+from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.eval import EVAL_INFO_FILENAME, wilson_interval
 from srpo_lerobot.weighting import PROGRESS_FILENAME, AWRConfig, awr_weights
 
@@ -258,7 +258,7 @@ def summarise_arm(infos: list[dict], seeds: list[int], wall: float) -> dict:
 
 @parser.wrap()
 def main(cfg: PolicyBenchConfig) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    configure_logging()
     unknown = sorted(set(cfg.arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arm(s) {unknown}; choose from {', '.join(ARMS)}")

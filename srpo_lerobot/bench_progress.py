@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from lerobot.configs import parser
 
+from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.encoders import EncoderConfig
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
@@ -345,7 +346,7 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
 
 @parser.wrap()
 def main(cfg: ProgressBenchConfig) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    configure_logging()
     report = run_benchmark(cfg)
     print(markdown_table(report))
     print(json.dumps(report.get("goals_met", {}), indent=2))

@@ -24,6 +24,7 @@ from pathlib import Path
 import draccus
 import pandas as pd
 
+from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.metrics import metrics_by_task
 from srpo_lerobot.weighting import PROGRESS_FILENAME
@@ -264,7 +265,7 @@ def write_report(cfg: DemoConfig, seconds: dict[str, float | None]) -> Path:
 
 
 def main() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    configure_logging("%(message)s")
     cfg = draccus.parse(DemoConfig)
     out = cfg.output_dir.resolve()
     if cfg.force and out.exists():

@@ -6,13 +6,13 @@ Saves model.safetensors + config.json (with the dataset fingerprint); an interru
 from its last training_state.pt in the same folder.
 """
 
-import logging
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot.configs import parser
 
+from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, DatasetError, EpisodeReader
 
@@ -28,7 +28,7 @@ class FitEncoderConfig:
 
 @parser.wrap()
 def main(cfg: FitEncoderConfig) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    configure_logging()
     try:
         reader = EpisodeReader(cfg.dataset, require_labels=False)
     except DatasetError as err:

@@ -35,6 +35,7 @@ from sim_xarm7.recording import (
     validate_mix,
 )
 from sim_xarm7.tasks import ENV_STATE_DIM
+from srpo_lerobot.cli import configure_logging
 
 if TYPE_CHECKING:
     from srpo_lerobot.checkpointed_dataset import CheckpointedDataset
@@ -218,7 +219,7 @@ def record_into(
 
 
 def main() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    configure_logging()
     logging.getLogger("lerobot.configs.video").setLevel(logging.WARNING)  # codec line per commit
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("SVT_LOG", "1")  # else the AV1 encoder prints its config per video

@@ -29,6 +29,7 @@ from lerobot.configs import parser
 from tqdm import tqdm
 
 from srpo_lerobot.advantages import AdvantageConfig, DeltaMoments, progress_delta, standardise
+from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.clusters import ClusterConfig, SuccessClusters, fit_success_clusters
 from srpo_lerobot.encoders import Encoder, EncoderConfig, make_encoder
 from srpo_lerobot.encoders.world_model import WorldModelConfig
@@ -404,7 +405,7 @@ def write_outputs(result: ScoreResult, out_dir: Path) -> tuple[Path, Path]:
 
 @parser.wrap()
 def main(cfg: ScoreConfig) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    configure_logging()
     try:
         result = score_dataset(cfg)
     except (DatasetError, FileNotFoundError, ValueError) as err:

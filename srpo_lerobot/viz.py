@@ -14,6 +14,7 @@ import logging
 import os
 import re
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -24,6 +25,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from tqdm import tqdm
 
+from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.episodes import DatasetConfig, DatasetError, EpisodeReader, episode_indices
 from srpo_lerobot.plots import (
     FAILURE_COLOUR,
@@ -223,6 +225,17 @@ def write_plots(
     ]
 
 
+def serve_or_explain[T](start: Callable[[], T], what: str, flag: str) -> T:
+    """Start a Rerun server; a port already taken becomes an error that names it and the flag."""
+    try:
+        return start()
+    except RuntimeError as err:
+        raise ValueError(
+            f"cannot serve on {what}: {err}. Another program (or another srpo-viz) holds it: "
+            f"stop it or pass a free port with {flag}=PORT"
+        ) from None
+
+
 def visualize(cfg: VizConfig) -> dict:
     """Build the recording (and plots) for `cfg`; returns where everything went."""
     reader = EpisodeReader(cfg.dataset)
@@ -247,8 +260,14 @@ def visualize(cfg: VizConfig) -> dict:
         tmp_rrd = cfg.save.with_name(f".{cfg.save.name}.tmp")
         rec.save(tmp_rrd, default_blueprint=blueprint)
     elif cfg.serve:
-        uri = rec.serve_grpc(grpc_port=cfg.grpc_port, default_blueprint=blueprint)
-        rr.serve_web_viewer(web_port=cfg.web_port, open_browser=False, connect_to=uri)
+        uri = serve_or_explain(
+            lambda: rec.serve_grpc(grpc_port=cfg.grpc_port, default_blueprint=blueprint),
+            f"gRPC port {cfg.grpc_port}", "--grpc_port",
+        )  # fmt: skip
+        serve_or_explain(
+            lambda: rr.serve_web_viewer(web_port=cfg.web_port, open_browser=False, connect_to=uri),
+            f"web port {cfg.web_port}", "--web_port",
+        )  # fmt: skip
         logger.info("Rerun web viewer on http://localhost:%d (Ctrl-C to stop)", cfg.web_port)
     else:
         rec.spawn(default_blueprint=blueprint)
@@ -282,7 +301,7 @@ def visualize(cfg: VizConfig) -> dict:
 
 
 def main() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    configure_logging("%(message)s")
     cfg = draccus.parse(VizConfig)
     try:
         result = visualize(cfg)

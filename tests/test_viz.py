@@ -121,31 +121,55 @@ def test_missing_progress_file_says_to_run_srpo_score(tmp_path: Path) -> None:
         visualize(VizConfig(dataset=DatasetConfig(root=root), save=tmp_path / "x.rrd"))
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
+def _free_ports(count: int) -> list[int]:
+    """Distinct free ports: all sockets are held open together, so no two calls share one."""
+    sockets = [socket.socket() for _ in range(count)]
+    try:
+        for sock in sockets:
+            sock.bind(("127.0.0.1", 0))
+        return [sock.getsockname()[1] for sock in sockets]
+    finally:
+        for sock in sockets:
+            sock.close()
 
 
 def test_serve_answers_with_the_web_viewer_on_localhost(
     scored_dataset: Path, tmp_path: Path
 ) -> None:
-    web_port, grpc_port = _free_port(), _free_port()
+    web_port, grpc_port = _free_ports(2)
     argv = [str(Path(sys.executable).parent / "srpo-viz"), f"--dataset.root={scored_dataset}",
             "--serve=true", f"--web_port={web_port}", f"--grpc_port={grpc_port}",
             f"--plots_dir={tmp_path / 'plots'}"]  # fmt: skip
-    server = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log_path = tmp_path / "srpo-viz.log"
+    with log_path.open("wb") as log:
+        server = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=2) as page:
-                    assert page.status == 200 and b"<html" in page.read(4096).lower()
-                    break
-            except OSError:
-                assert server.poll() is None, "srpo-viz --serve exited"
-                assert time.monotonic() < deadline, "no web viewer within 60 s"
-                time.sleep(0.5)
+        # Start-up (imports, reading the dataset) is slow on a loaded CI machine: wait for the
+        # command's own announcement, then the page must answer at once.
+        deadline = time.monotonic() + 300
+        while "Rerun web viewer on" not in log_path.read_text(errors="replace"):
+            log = log_path.read_text(errors="replace")[-3000:]
+            assert server.poll() is None, f"srpo-viz --serve exited:\n{log}"
+            assert time.monotonic() < deadline, f"srpo-viz --serve not up in 300 s:\n{log}"
+            time.sleep(0.5)
+        with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=10) as page:
+            assert page.status == 200 and b"<html" in page.read(4096).lower()
     finally:
         server.terminate()
         server.wait(timeout=30)
+
+
+def test_serve_on_a_busy_port_names_the_port_and_the_flag(
+    scored_dataset: Path, tmp_path: Path
+) -> None:
+    with socket.socket() as busy:
+        busy.bind(("0.0.0.0", 0))
+        busy.listen()
+        web_port = busy.getsockname()[1]
+        (grpc_port,) = _free_ports(1)
+        cfg = VizConfig(
+            dataset=DatasetConfig(root=scored_dataset), serve=True, web_port=web_port,
+            grpc_port=grpc_port, plots_dir=tmp_path / "plots",
+        )  # fmt: skip
+        with pytest.raises(ValueError, match=rf"{web_port}.*--web_port"):
+            visualize(cfg)

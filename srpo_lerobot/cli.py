@@ -1,0 +1,17 @@
+"""What every srpo-* command sets up before it parses its flags."""
+
+from __future__ import annotations
+
+import logging
+
+DEFAULT_LOG_FORMAT = "%(levelname)s %(name)s: %(message)s"
+
+
+def configure_logging(fmt: str = DEFAULT_LOG_FORMAT) -> None:
+    """Show INFO logs on stderr.
+
+    `force=True` because importing LeRobot already gave the root logger a WARNING-level handler
+    (a module-level `logging.debug` call in `lerobot.utils.import_utils`), which turns a plain
+    `basicConfig` into a no-op and silently hides every INFO line, such as srpo-viz's URL.
+    """
+    logging.basicConfig(level=logging.INFO, format=fmt, force=True)
