@@ -2,6 +2,8 @@
 # observation.environment_state, whose TCP-relative keypoints make layouts learnable), 10-step
 # chunks of which 5 are executed before re-planning, lr 3e-4 (ACT's 1e-5 default is for a
 # pretrained backbone: 1e-4 gave 4/30, 3e-4 18/30 for filtered BC on put_apple, 30 eval episodes).
+# Weighted sampling: 3,000 steps of filtered BC give 18/30 where 1,500 give 1/30, so the policy is
+# data-hungry here, and weighting the loss (AWR's effective batch is 20-60 %) starves it.
 #   srpo-train --config_path=policies/act_state_bench.yaml --dataset.root=DIR --weighting=awr --output_dir=OUT --seed=S
 policy:
   type: act
@@ -18,6 +20,8 @@ policy:
   optimizer_lr: 3.0e-4
 input_features: [observation.state, observation.environment_state]
 weighting: awr
+# Frames drawn in proportion to their weight (full batches; a no-op for bc / filtered_bc).
+weighted_sampling: true
 batch_size: 64
 steps: 3000
 save_freq: 1000

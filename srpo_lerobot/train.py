@@ -19,6 +19,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 from lerobot.common.train_utils import (
     get_step_checkpoint_dir,
@@ -58,8 +59,11 @@ from srpo_lerobot.per_sample_loss import PerSampleLossModel, get_per_sample_loss
 from srpo_lerobot.weighting import (
     PROGRESS_FILENAME,
     AWRConfig,
+    IndexedWeights,
     RABCConfig,
+    WeightedFrameSampler,
     WeightingContext,
+    dataset_frames,
     effective_sample_size,
     get_weighting,
     success_episodes,
@@ -85,6 +89,10 @@ class SRPOTrainConfig(TrainPipelineConfig):
     rabc: RABCConfig = field(default_factory=RABCConfig)
     # Per-frame progress / advantages; defaults to <dataset.root>/srpo_progress.parquet.
     progress_path: Path | None = None
+    # Draw frames in proportion to their weight (plain mean loss) instead of weighting the loss
+    # of uniformly drawn frames: the same objective with full batches (WeightedFrameSampler).
+    # Only for weightings with a fixed weight per frame (awr, bc, filtered_bc).
+    weighted_sampling: bool = False
     # Observation features the policy reads (e.g. state only); None = all of the dataset's.
     input_features: list[str] | None = None
     num_workers: int = 0
@@ -282,15 +290,25 @@ def train(cfg: SRPOTrainConfig) -> Path:
         logging.info(f"weighting {cfg.weighting}: {weighter.get_stats()}")
 
     step = 0
-    sampler = EpisodeAwareSampler(
-        dataset.meta.episodes["dataset_from_index"],
-        dataset.meta.episodes["dataset_to_index"],
+    sampler_args = dict(
         episode_indices_to_use=dataset.episodes,
         drop_n_last_frames=getattr(cfg.policy, "drop_n_last_frames", 0),
         shuffle=True,
         seed=cfg.seed,
         absolute_to_relative_idx=dataset.absolute_to_relative_idx,
     )
+    bounds = dataset.meta.episodes["dataset_from_index"], dataset.meta.episodes["dataset_to_index"]
+    if cfg.weighted_sampling:
+        if not isinstance(weighter, IndexedWeights):
+            raise ValueError(
+                f"--weighted_sampling=true needs a fixed weight per frame; --weighting="
+                f"{cfg.weighting} computes its weights per batch: use --weighted_sampling=false"
+            )
+        sampler = WeightedFrameSampler(*bounds, weights_of=weighter.weights_of, **sampler_args)
+        frames, _ = dataset_frames(meta)  # the weight is in the draw: every loss counts once
+        weighter = IndexedWeights("sampled", frames, np.ones(len(frames)), device)
+    else:
+        sampler = EpisodeAwareSampler(*bounds, **sampler_args)
     if cfg.resume:
         step, optimizer, lr_scheduler = load_training_state(
             cfg.checkpoint_path, optimizer, lr_scheduler

@@ -1,6 +1,7 @@
 """Per-sample loss weights for offline training, looked up by the dataset's global frame `index`.
 
-Registry `WEIGHTINGS`: `awr` (SRPO advantages, one-step AWR), `bc` (all frames, weight 1),
+Registry `WEIGHTINGS`: `awr` (SRPO advantages, one-step AWR), `awr_trajectory` (AWR on each
+episode's SRPO reward, the online stage's reward used offline), `bc` (all frames, weight 1),
 `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for comparison).
 Every weighter implements LeRobot's `SampleWeighter` interface, so the trainer treats them alike.
 """
@@ -14,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from lerobot.datasets import LeRobotDatasetMetadata
+from lerobot.datasets import EpisodeAwareSampler, LeRobotDatasetMetadata
 from lerobot.utils.sample_weighting import SampleWeighter
 
 PROGRESS_FILENAME = "srpo_progress.parquet"
@@ -159,6 +160,10 @@ class IndexedWeights(SampleWeighter):
             raise KeyError(f"{self.name}: batch holds frame indices that have no weight")
         return weights, {"mean_weight": float(weights.mean())}
 
+    def weights_of(self, index: np.ndarray) -> np.ndarray:
+        """The weight of each global frame `index` (for a sampler that draws by weight)."""
+        return self.table[torch.as_tensor(index, dtype=torch.long)].cpu().numpy()
+
     def get_stats(self) -> dict:
         return {
             "type": self.name,
@@ -167,10 +172,72 @@ class IndexedWeights(SampleWeighter):
         }
 
 
-def make_awr(ctx: WeightingContext) -> SampleWeighter:
+class WeightedFrameSampler(EpisodeAwareSampler):
+    """LeRobot's episode-aware sampler, drawing each epoch's frames in proportion to a weight.
+
+    Drawing frame i with probability w_i / sum(w) and averaging the plain losses optimises the
+    same objective as sum(w l) / sum(w) over uniform draws, but every sample of a batch counts:
+    weighting the loss instead spends most of each batch on near-zero weights (AWR's effective
+    sample size is often 20-40 %). Draws are with replacement, a pure function of (seed, epoch)
+    like the parent's permutation, so `state_dict` / `compute_sampler_state` resume it exactly.
+    Equal weights keep the parent's shuffled order, so bc / filtered_bc runs are unchanged.
+    """
+
+    def __init__(self, *args, weights_of: Callable[[np.ndarray], np.ndarray], **kwargs):
+        super().__init__(*args, **kwargs)
+        lengths = np.diff(self._cum_lengths, prepend=0)
+        frames = np.concatenate(
+            [np.arange(s, s + n) for s, n in zip(self._starts, lengths, strict=True)]
+        )
+        weights = np.asarray(weights_of(frames), dtype=np.float64)
+        if not (np.isfinite(weights).all() and (weights >= 0).all() and weights.sum() > 0):
+            raise ValueError("weighted sampling needs finite, non-negative weights, not all zero")
+        self._uniform = bool(np.all(weights == weights[0]))
+        self._probabilities = torch.as_tensor(weights / weights.sum())
+
+    def _iter_epoch(self, epoch: int, start: int):
+        if self._uniform:
+            yield from super()._iter_epoch(epoch, start)
+            return
+        draws = torch.multinomial(
+            self._probabilities, self._num_frames, replacement=True,
+            generator=self._epoch_generator(epoch),
+        )  # fmt: skip
+        for k in range(start, self._num_frames):
+            yield self._frame_index(int(draws[k]))
+
+
+def step_advantages(progress: pd.DataFrame) -> np.ndarray:
+    """The progress file's per-step A_t (standardised progress increments, paper eq. 17)."""
+    return progress["advantage"].to_numpy()
+
+
+def trajectory_advantages(progress: pd.DataFrame) -> np.ndarray:
+    """Each frame's episode-level SRPO reward, standardised over all frames like A_t.
+
+    The reward is the episode's final progress: 1 for a success, alpha * sigmoid(z) for a
+    failure (its distance to the nearest success cluster), the reward online SRPO uses. Every
+    step of an episode shares it, so no phase of a successful episode is starved, where per-step
+    increments weight only the steps in which the progress model's value moves.
+    """
+    final = progress.groupby("episode_index")["progress"].transform("last").to_numpy()
+    return (final - final.mean()) / max(float(final.std()), 1e-8)
+
+
+ADVANTAGES: dict[str, Callable[[pd.DataFrame], np.ndarray]] = {
+    "awr": step_advantages,
+    "awr_trajectory": trajectory_advantages,
+}
+
+
+def make_awr(ctx: WeightingContext, name: str = "awr") -> SampleWeighter:
     progress = load_progress(ctx.progress_path, ctx.meta)
-    weights = awr_weights(progress["advantage"].to_numpy(), ctx.awr.beta, ctx.awr.max_weight)
-    return IndexedWeights("awr", progress["index"].to_numpy(), weights, ctx.device)
+    weights = awr_weights(ADVANTAGES[name](progress), ctx.awr.beta, ctx.awr.max_weight)
+    return IndexedWeights(name, progress["index"].to_numpy(), weights, ctx.device)
+
+
+def make_awr_trajectory(ctx: WeightingContext) -> SampleWeighter:
+    return make_awr(ctx, "awr_trajectory")
 
 
 def make_uniform(ctx: WeightingContext) -> SampleWeighter:
@@ -201,6 +268,7 @@ class Weighting:
 
 WEIGHTINGS: dict[str, Weighting] = {
     "awr": Weighting(make_awr),
+    "awr_trajectory": Weighting(make_awr_trajectory),
     "bc": Weighting(make_uniform),
     "filtered_bc": Weighting(make_uniform, successes_only=True),
     "rabc": Weighting(make_rabc),

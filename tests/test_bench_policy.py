@@ -16,7 +16,7 @@ def _run(monkeypatch: pytest.MonkeyPatch, work: Path, output: Path) -> dict:
     argv = [
         "srpo-bench-policy",
         "--tasks=[put_apple]",
-        "--arms=[awr,bc]",
+        "--arms=[awr,awr_trajectory,bc]",
         "--train_seeds=[0]",
         "--num_episodes=4",
         "--eval_episodes=2",
@@ -35,18 +35,21 @@ def test_policy_bench_writes_the_schema_and_reuses_finished_work(tmp_path, monke
     work, output = tmp_path / "work", tmp_path / "results" / "policy.json"
     results = _run(monkeypatch, work, output)
     arms = results["put_apple"]
-    assert set(arms) == {"awr", "bc"}
+    assert set(arms) == {"awr", "awr_trajectory", "bc"}
     for arm in arms.values():
         assert arm["n_episodes"] == 2 and arm["seeds"] == [0]
         successes = round(arm["success_rate"] * arm["n_episodes"])
         assert arm["ci95"] == pytest.approx(list(wilson_interval(successes, 2)))
         assert arm["wall_time_s"] > 0
         assert sum(arm["final_stages"].values()) == 2
-    shares = results["_meta"]["analysis"]["put_apple"]["awr_weights_by_expert_mode"]
-    assert sum(m["weight_share"] for m in shares.values()) == pytest.approx(1.0)
-    assert sum(m["frame_share"] for m in shares.values()) == pytest.approx(1.0)
+    for awr in ("awr", "awr_trajectory"):
+        shares = results["_meta"]["analysis"]["put_apple"][f"{awr}_weights_by_expert_mode"]
+        assert sum(m["weight_share"] for m in shares.values()) == pytest.approx(1.0)
+        assert sum(m["frame_share"] for m in shares.values()) == pytest.approx(1.0)
+        goals = results["_meta"]["goals"]["put_apple"]
+        assert {f"{awr}_above_bc_disjoint_ci", f"{awr}_at_least_90_percent"} <= set(goals)
     table = output.with_suffix(".md").read_text()
-    assert "| put_apple | awr |" in table and "| put_apple | bc |" in table
+    assert all(f"| put_apple | {arm} |" in table for arm in arms)
 
     checkpoint = work / "put_apple" / "awr_seed0" / "train" / "checkpoints" / "last"
     trained_at = checkpoint.stat().st_mtime_ns

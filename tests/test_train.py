@@ -365,3 +365,48 @@ def test_state_recipe_runs(dataset_root, tmp_path, monkeypatch):
     assert (
         ACTPolicy.from_pretrained(out / "checkpoints/last/pretrained_model").config.chunk_size == 10
     )
+
+
+def test_weighted_sampling_run_resumes_exactly(dataset_root, tmp_path, monkeypatch):
+    """With frames drawn by AWR weight, an interrupted run still ends with the uninterrupted
+    run's weights (the draws are a function of seed and epoch, like LeRobot's shuffle)."""
+    seen = record_trained_frames(monkeypatch)
+    args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--weighting=awr",
+            "--weighted_sampling=true", "--steps=6", "--save_freq=3", "--seed=3"]  # fmt: skip
+    first, second = tmp_path / "first", tmp_path / "second"
+    run_train(monkeypatch, *args, f"--output_dir={first}")
+    run_train(monkeypatch, *args, f"--output_dir={second}")
+    shutil.rmtree(second / "checkpoints" / "000006")
+    (second / "checkpoints" / "last").unlink()
+    (second / "checkpoints" / "last").symlink_to("000003")
+    del seen[:]
+    run_train(monkeypatch, "--resume=true", f"--output_dir={second}")
+    assert len(seen) == 3
+    assert_same_weights(checkpoint_weights(first), checkpoint_weights(second))
+
+
+def test_weighted_frame_sampler_follows_the_weights_and_its_state() -> None:
+    from srpo_lerobot.weighting import WeightedFrameSampler
+
+    starts, ends = [0, 100], [100, 300]  # episode 1's frames weigh 4x episode 0's
+    weights = lambda frames: np.where(frames < 100, 1.0, 4.0)  # noqa: E731
+    sampler = WeightedFrameSampler(starts, ends, shuffle=True, seed=5, weights_of=weights)
+    draws = np.array([i for _ in range(20) for i in sampler])
+    assert len(draws) == 20 * 300
+    assert abs((draws >= 100).mean() - 800 / 900) < 0.02  # 200 frames x 4 vs 100 frames x 1
+
+    again = WeightedFrameSampler(starts, ends, shuffle=True, seed=5, weights_of=weights)
+    again.load_state_dict({"epoch": 1, "start_index": 120})
+    assert list(again) == draws[300 + 120 : 600].tolist()  # resume mid-epoch: same draws
+
+    from lerobot.datasets import EpisodeAwareSampler
+
+    uniform = WeightedFrameSampler(starts, ends, shuffle=True, seed=5, weights_of=np.ones_like)
+    assert list(uniform) == list(EpisodeAwareSampler(starts, ends, shuffle=True, seed=5))
+
+
+def test_weighted_sampling_with_per_batch_weights_is_refused(dataset_root, tmp_path, monkeypatch):
+    args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--weighting=rabc",
+            "--weighted_sampling=true", "--steps=2", f"--output_dir={tmp_path / 'r'}", "--seed=1"]  # fmt: skip
+    with pytest.raises(ValueError, match="--weighted_sampling=false"):
+        run_train(monkeypatch, *args)

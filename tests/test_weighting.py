@@ -98,6 +98,19 @@ def test_awr_looks_weights_up_by_dataset_index(tmp_path):
     np.testing.assert_allclose(weights.numpy(), expected, rtol=1e-6)
 
 
+def test_awr_trajectory_gives_every_step_its_episodes_standardised_final_progress(tmp_path):
+    """A success (final progress 1) outweighs a failure (final 0.4) on every step, including the
+    steps where its progress does not move; the per-step advantages are not used."""
+    progress = np.concatenate([[0.0, 0.5, 0.5, 0.5, 1.0], np.linspace(0.0, 0.4, LENGTHS[1])])
+    table = progress_table(np.random.default_rng(0).normal(size=sum(LENGTHS)), progress)
+    table.sample(frac=1.0, random_state=1).to_parquet(tmp_path / "srpo_progress.parquet")
+    weighter = get_weighting("awr_trajectory").make(context(tmp_path))
+    weights, _ = weighter.compute_batch_weights({"index": torch.arange(sum(LENGTHS))})
+    final = np.repeat([1.0, 0.4], LENGTHS)
+    expected = np.exp((final - final.mean()) / final.std())
+    np.testing.assert_allclose(weights.numpy(), expected, rtol=1e-6)
+
+
 def test_bc_weights_every_frame_equally_without_a_progress_file(tmp_path):
     weighter = get_weighting("bc").make(context(tmp_path))
     weights, _ = weighter.compute_batch_weights({"index": torch.arange(12)})
@@ -115,7 +128,7 @@ def test_rabc_is_lerobots_thresholded_progress_delta(tmp_path):
 
 
 def test_missing_progress_file_says_to_run_srpo_score(tmp_path):
-    for name in ("awr", "rabc"):
+    for name in ("awr", "awr_trajectory", "rabc"):
         with pytest.raises(ProgressFileError, match="srpo-score"):
             get_weighting(name).make(context(tmp_path))
 
@@ -138,7 +151,7 @@ def test_progress_file_from_another_dataset_is_refused(tmp_path, corrupt):
 
 
 def test_unknown_weighting_lists_known_ones():
-    with pytest.raises(ValueError, match="awr, bc, filtered_bc, rabc"):
+    with pytest.raises(ValueError, match="awr, awr_trajectory, bc, filtered_bc, rabc"):
         get_weighting("ppo")
 
 
