@@ -14,7 +14,6 @@ the one-shot policy itself), null if none did. Writes bench/results/online.json.
 """
 
 import json
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -24,6 +23,7 @@ import numpy as np
 from lerobot.configs import PreTrainedConfig, parser
 
 from sim_xarm7.recording import plan_episode
+from srpo_lerobot.atomic_files import write_json_atomically
 from srpo_lerobot.bench import run_cli
 from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
@@ -182,10 +182,7 @@ def main(cfg: OnlineBenchConfig) -> None:
                 "device": "cpu",
             }
             print(f"{task} {name}: success by round {results[task][name]['success_by_round']}")
-    cfg.output.parent.mkdir(parents=True, exist_ok=True)
-    tmp = cfg.output.with_name(cfg.output.name + ".tmp")
-    tmp.write_text(json.dumps(results, indent=2))
-    os.replace(tmp, cfg.output)
+    write_json_atomically(cfg.output, results)
     print(f"wrote {cfg.output} in {time.perf_counter() - began:.0f} s")
 
 

@@ -26,8 +26,8 @@ from lerobot.configs import parser
 from lerobot.datasets import LeRobotDatasetMetadata
 
 from sim_xarm7.tasks import TASKS
+from srpo_lerobot.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.bench import run_cli
-from srpo_lerobot.checkpointed_dataset import write_atomically
 from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.eval import EVAL_INFO_FILENAME, wilson_interval
 from srpo_lerobot.weighting import ADVANTAGES, PROGRESS_FILENAME, AWRConfig, awr_weights
@@ -74,7 +74,7 @@ def timed(work: Path, key: str, run) -> float:
         start = time.perf_counter()
         run()
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_atomically(path, json.dumps({"wall_s": time.perf_counter() - start}).encode())
+        write_json_atomically(path, {"wall_s": time.perf_counter() - start})
     return stage_seconds(work, key)
 
 
@@ -321,6 +321,6 @@ def main(cfg: PolicyBenchConfig) -> None:
         },
     }
     cfg.output.parent.mkdir(parents=True, exist_ok=True)
-    write_atomically(cfg.output, json.dumps(payload, indent=2).encode())
-    write_atomically(cfg.output.with_suffix(".md"), markdown(results, command).encode())
+    write_json_atomically(cfg.output, payload)
+    write_text_atomically(cfg.output.with_suffix(".md"), markdown(results, command))
     print(f"wrote {cfg.output} and {cfg.output.with_suffix('.md')}")

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from lerobot.configs import parser
 
+from srpo_lerobot.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.encoders import EncoderConfig
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
@@ -331,15 +332,11 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
         report["goals_met"] = goals
     report["total_seconds"] = time.perf_counter() - began
     out = Path(cfg.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / "progress.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2, default=str))
-    os.replace(tmp, out / "progress.json")
-    tmp = out / "progress.md.tmp"
-    tmp.write_text(
-        f"# Progress Reward Benchmark\n\n`{report['command']}`\n\n" + markdown_table(report)
+    write_json_atomically(out / "progress.json", report, default=str)
+    write_text_atomically(
+        out / "progress.md",
+        f"# Progress Reward Benchmark\n\n`{report['command']}`\n\n" + markdown_table(report),
     )
-    os.replace(tmp, out / "progress.md")
     plot_curves(results, truths, out / "progress_curves.png")
     return report
 

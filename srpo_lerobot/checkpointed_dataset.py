@@ -14,7 +14,6 @@ from __future__ import annotations
 import fcntl
 import json
 import logging
-import os
 import shutil
 from pathlib import Path
 from typing import IO, Any
@@ -26,19 +25,14 @@ import pyarrow.parquet as pq
 from lerobot.datasets import LeRobotDataset
 from lerobot.utils.utils import SuppressProgressBars
 
+from srpo_lerobot.atomic_files import write_atomically
+
 logger = logging.getLogger(__name__)
 
 STATE_PATH = "meta/srpo_record.json"
 LOCK_PATH = "meta/.srpo_record.lock"
 COMMITTED_DIRS = ("data", "videos", "meta/episodes")
 VIDEO_BACKEND = "pyav"  # torchcodec cannot load on these machines
-
-
-def write_atomically(path: Path, data: bytes) -> None:
-    """Write `data` to `path` through a temp file + os.replace: readers see old or new, never half."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
 
 
 def lock_for_writing(root: Path) -> IO:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
 import subprocess
 import sys
@@ -24,6 +23,7 @@ from pathlib import Path
 import draccus
 import pandas as pd
 
+from srpo_lerobot.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.metrics import metrics_by_task
@@ -173,7 +173,7 @@ def run_stage(stage: Stage, state_dir: Path, inputs_changed: bool) -> float | No
         argv += stage.resume_argv  # interrupted earlier: continue instead of starting over
     elif stage.clear is not None and stage.clear.exists():
         shutil.rmtree(stage.clear)
-    _write_json(stamp, {"argv": stage.argv, "finished": False})
+    write_json_atomically(stamp, {"argv": stage.argv, "finished": False})
     logger.info("[%s] %s", stage.name, " ".join(argv))
     start = time.perf_counter()
     # The commands are this environment's console scripts, found beside its Python.
@@ -183,15 +183,8 @@ def run_stage(stage: Stage, state_dir: Path, inputs_changed: bool) -> float | No
         raise SystemExit(
             f"srpo-demo: stage {stage.name!r} failed (exit {result.returncode}); re-run to resume it"
         )
-    _write_json(stamp, {"argv": stage.argv, "finished": True, "seconds": seconds})
+    write_json_atomically(stamp, {"argv": stage.argv, "finished": True, "seconds": seconds})
     return seconds
-
-
-def _write_json(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
-    os.replace(tmp, path)
 
 
 def dataset_progress_metrics(root: Path) -> dict:
@@ -255,10 +248,8 @@ def write_report(cfg: DemoConfig, seconds: dict[str, float | None]) -> Path:
         f"- {name}: " + ("reused" if s is None else f"{s:.0f} s") for name, s in seconds.items()
     ]
     report = out / "report.md"
-    tmp = report.with_name(".report.md.tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, report)
-    _write_json(
+    write_text_atomically(report, "\n".join(lines) + "\n")
+    write_json_atomically(
         out / "report.json", {"eval": evals, "progress_metrics": metrics, "seconds": seconds}
     )
     return report

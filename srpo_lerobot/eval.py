@@ -52,6 +52,7 @@ from sim_xarm7.lerobot_env import SimXArm7EnvConfig, make_task_env
 from sim_xarm7.model import CAMERAS
 from sim_xarm7.recording import CAMERA_KEYS, FRAME_FEATURES, dataset_features
 from sim_xarm7.tasks import ENV_STATE_DIM, TASKS
+from srpo_lerobot.atomic_files import write_json_atomically
 from srpo_lerobot.checkpointed_dataset import CheckpointedDataset
 from srpo_lerobot.record import ROBOT_TYPE
 
@@ -315,12 +316,6 @@ def write_video_atomically(path: Path, frames: list[np.ndarray], fps: int) -> No
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")  # PyAV picks the format by suffix
     write_video(tmp, frames, fps)
-    os.replace(tmp, path)
-
-
-def write_json_atomically(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2))
     os.replace(tmp, path)
 
 

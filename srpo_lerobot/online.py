@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from sim_xarm7.model import CAMERAS
 from sim_xarm7.recording import resolve_tasks
+from srpo_lerobot.atomic_files import write_json_atomically
 from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.clusters import ClusterConfig
 from srpo_lerobot.encoders import EncoderConfig, make_encoder
@@ -361,12 +362,6 @@ def update_policy(
     return {k: float(np.mean(v)) for k, v in stats.items()}
 
 
-def _atomic_json(path: Path, payload) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
-    os.replace(tmp, path)
-
-
 def save_round(
     out: Path, round_index: int, policy, preprocessor, postprocessor, optimizer, entry: dict
 ) -> Path:
@@ -380,7 +375,7 @@ def save_round(
     preprocessor.save_pretrained(tmp / POLICY_DIR)
     postprocessor.save_pretrained(tmp / POLICY_DIR)
     torch.save({"round": round_index, "optimizer": optimizer.state_dict()}, tmp / TRAINING_STATE)
-    _atomic_json(tmp / "round.json", entry)
+    write_json_atomically(tmp / "round.json", entry)
     shutil.rmtree(final, ignore_errors=True)
     os.replace(tmp, final)
     link = rounds / f".{LAST_LINK}.tmp"
@@ -401,7 +396,7 @@ def prepare_output(cfg: OnlineConfig) -> tuple[int, list[dict], Path | None]:
                 "choose a new --output_dir"
             )
         out.mkdir(parents=True, exist_ok=True)
-        _atomic_json(stored, cfg.recipe())
+        write_json_atomically(stored, cfg.recipe())
         return 0, [], None
     if not stored.exists():
         raise FileNotFoundError(f"--resume=true but {stored} does not exist: nothing to resume")
@@ -545,7 +540,7 @@ def run_online(cfg: OnlineConfig) -> list[dict]:
             save_round(out, round_index, policy, preprocessor, postprocessor, optimizer, entry)
             entry["timings_s"]["checkpoint"] = time.perf_counter() - began
             log.append(entry)
-            _atomic_json(out / LOG_FILE, log)
+            write_json_atomically(out / LOG_FILE, log)
             bar.set_postfix(success=f"{entry['success_rate']:.2f}", kept=entry["groups_kept"])
     finally:
         sim.close()

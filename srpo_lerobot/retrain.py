@@ -42,6 +42,7 @@ from lerobot.utils.constants import (
 from lerobot.utils.utils import init_logging
 
 from srpo_lerobot.advantages import AdvantageConfig
+from srpo_lerobot.atomic_files import write_json_atomically
 from srpo_lerobot.clusters import ClusterConfig
 from srpo_lerobot.encoders import EncoderConfig
 from srpo_lerobot.encoders.world_model import WorldModelConfig
@@ -52,7 +53,6 @@ from srpo_lerobot.eval import (
     SRPOEvalConfig,
     checkpoint_path,
     evaluate,
-    write_json_atomically,
 )
 from srpo_lerobot.eval import validate as validate_eval
 from srpo_lerobot.score import (

@@ -13,7 +13,6 @@ and score the failures against the centres.
 """
 
 import hashlib
-import json
 import logging
 import os
 import shutil
@@ -29,6 +28,7 @@ from lerobot.configs import parser
 from tqdm import tqdm
 
 from srpo_lerobot.advantages import AdvantageConfig, DeltaMoments, progress_delta, standardise
+from srpo_lerobot.atomic_files import write_json_atomically
 from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.clusters import ClusterConfig, SuccessClusters, fit_success_clusters
 from srpo_lerobot.encoders import Encoder, EncoderConfig, make_encoder
@@ -397,9 +397,7 @@ def write_outputs(result: ScoreResult, out_dir: Path) -> tuple[Path, Path]:
     tmp = parquet_path.with_name(parquet_path.name + ".tmp")
     pq.write_table(pa.table(result.table), tmp)
     os.replace(tmp, parquet_path)
-    tmp = json_path.with_name(json_path.name + ".tmp")
-    tmp.write_text(json.dumps(result.summary, indent=2, default=str))
-    os.replace(tmp, json_path)
+    write_json_atomically(json_path, result.summary, default=str)
     return parquet_path, json_path
 
 
