@@ -30,11 +30,10 @@ from srpo_lerobot.atomic_files import write_json_atomically, write_text_atomical
 from srpo_lerobot.bench import run_cli
 from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.eval import EVAL_INFO_FILENAME, wilson_interval
-from srpo_lerobot.weighting import ADVANTAGES, PROGRESS_FILENAME, AWRConfig, awr_weights
+from srpo_lerobot.weighting import AWR_WEIGHTINGS, PROGRESS_FILENAME, AWRConfig, awr_frame_weights
 
 REPO = Path(__file__).resolve().parents[1]
-ARMS = ("awr", "awr_trajectory", "bc", "filtered_bc")
-AWR_ARMS = ("awr", "awr_trajectory")
+ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc")
 
 
 @dataclass
@@ -56,10 +55,6 @@ class PolicyBenchConfig:
     # scores chunk increments R_{t+10} - R_t, matching the recipe's 10-action chunks.
     score_args: list[str] = field(default_factory=lambda: ["--advantage.horizon=10"])
     train_args: list[str] = field(default_factory=list)
-    # AWR temperature per AWR arm. awr keeps the AWR paper's 1. awr_trajectory's 0.3 puts ~1 %
-    # of the weight on failed episodes (read off the put_apple training data: beta = 1 leaves
-    # 17 %, which cost most of the success rate on validation seeds 100000-100029).
-    awr_beta: dict[str, float] = field(default_factory=lambda: {"awr": 1.0, "awr_trajectory": 0.3})
     work_dir: Path = Path("outputs/bench_policy")
     output: Path = Path("bench/results/policy.json")
     num_workers: int = 2
@@ -128,7 +123,6 @@ def train_and_eval(
                 f"--output_dir={run / 'train'}",
                 f"--seed={seed}",
                 *cfg.train_args,
-                *([f"--awr.beta={cfg.awr_beta[arm]}"] if arm in cfg.awr_beta else []),
                 *resume,
             ],
         )
@@ -158,20 +152,19 @@ def final_stages(info: dict) -> dict[str, int]:
     return {str(k): int(v) for k, v in stages.value_counts().sort_index().items()}
 
 
-def frames_with_weights(dataset: Path, arm: str, beta: float) -> pd.DataFrame:
+def frames_with_weights(dataset: Path, arm: str) -> pd.DataFrame:
     """The progress file's frames with their episode's mode and outcome and the arm's AWR weight."""
     meta = LeRobotDatasetMetadata(f"local/{dataset.name}", root=dataset)
     progress = pd.read_parquet(dataset / PROGRESS_FILENAME).sort_values("index", kind="stable")
     episodes = meta.episodes.to_pandas()[["episode_index", "expert_mode", "success"]]
     frames = progress.merge(episodes, on="episode_index")
-    advantage = ADVANTAGES[arm](frames)
-    frames["weight"] = awr_weights(advantage, beta, AWRConfig().max_weight)
+    frames["weight"] = awr_frame_weights(arm, frames, AWRConfig())
     return frames
 
 
-def weights_by_mode(dataset: Path, arm: str, beta: float) -> dict[str, dict[str, float]]:
+def weights_by_mode(dataset: Path, arm: str) -> dict[str, dict[str, float]]:
     """Mean AWR weight and share of all weight per expert mode: what AWR imitates."""
-    frames = frames_with_weights(dataset, arm, beta)
+    frames = frames_with_weights(dataset, arm)
     total = frames["weight"].sum()
     return {
         str(mode): {
@@ -188,7 +181,7 @@ def goals(arms: dict) -> dict[str, bool]:
     """Issue 5's goals for one task, for each AWR arm: above BC with disjoint 95 % intervals,
     not below filtered BC (intervals overlap or higher), and at least 90 %."""
     verdict = {}
-    for awr in AWR_ARMS:
+    for awr in AWR_WEIGHTINGS:
         if awr not in arms:
             continue
         if "bc" in arms:
@@ -201,13 +194,13 @@ def goals(arms: dict) -> dict[str, bool]:
     return verdict
 
 
-def weights_by_stage(dataset: Path, task: str, arm: str, beta: float) -> dict[str, float]:
+def weights_by_stage(dataset: Path, task: str, arm: str) -> dict[str, float]:
     """Mean AWR weight of successful episodes' frames per ground-truth sim stage: whether the
     progress model rewards the grasp as much as the approach."""
     stages = ("start", *TASKS[task].stages)
     columns = ["index", "sim.progress"]
     data = pd.concat(pd.read_parquet(f, columns=columns) for f in dataset.glob("data/*/*.parquet"))
-    frames = frames_with_weights(dataset, arm, beta).merge(data, on="index")
+    frames = frames_with_weights(dataset, arm).merge(data, on="index")
     frames = frames[frames["success"]]
     progress = np.asarray(frames["sim.progress"].tolist(), dtype=float).reshape(-1)
     stage = np.minimum((progress * (len(stages) - 1)).astype(int), len(stages) - 2)
@@ -289,14 +282,12 @@ def main(cfg: PolicyBenchConfig) -> None:
         analysis[task] = {
             "command": command,
             **{
-                f"{arm}_weights_by_expert_mode": weights_by_mode(dataset, arm, cfg.awr_beta[arm])
-                for arm in AWR_ARMS
+                f"{arm}_weights_by_expert_mode": weights_by_mode(dataset, arm)
+                for arm in AWR_WEIGHTINGS
             },
             **{
-                f"{arm}_weight_of_successes_by_sim_stage": weights_by_stage(
-                    dataset, task, arm, cfg.awr_beta[arm]
-                )
-                for arm in AWR_ARMS
+                f"{arm}_weight_of_successes_by_sim_stage": weights_by_stage(dataset, task, arm)
+                for arm in AWR_WEIGHTINGS
             },
             "record_s": stage_seconds(work, "record"),
             "score_s": stage_seconds(work, "score"),

@@ -42,10 +42,17 @@ class AWRConfig:
 
     beta: float = 1.0
     max_weight: float = 20.0
+    # Temperature of awr_trajectory. 0.3 puts ~1 % of the weight on failed episodes (put_apple
+    # training data of the policy benchmark; 1.0 leaves 17 %, which cost most of the success rate
+    # on validation seeds 100000-100029).
+    trajectory_beta: float = 0.3
 
     def __post_init__(self) -> None:
-        if not self.beta > 0:
-            raise ValueError(f"--awr.beta must be > 0 (the AWR temperature), got {self.beta}")
+        for name in ("beta", "trajectory_beta"):
+            if not getattr(self, name) > 0:
+                raise ValueError(
+                    f"--awr.{name} must be > 0 (an AWR temperature), got {getattr(self, name)}"
+                )
         if not self.max_weight > 0:
             raise ValueError(f"--awr.max_weight must be > 0 (weight clip), got {self.max_weight}")
 
@@ -224,15 +231,19 @@ def trajectory_advantages(progress: pd.DataFrame) -> np.ndarray:
     return (final - final.mean()) / max(float(final.std()), 1e-8)
 
 
-ADVANTAGES: dict[str, Callable[[pd.DataFrame], np.ndarray]] = {
-    "awr": step_advantages,
-    "awr_trajectory": trajectory_advantages,
-}
+AWR_WEIGHTINGS = ("awr", "awr_trajectory")
+
+
+def awr_frame_weights(name: str, progress: pd.DataFrame, awr: AWRConfig) -> np.ndarray:
+    """Per-frame weights of the AWR weighting `name` (one of AWR_WEIGHTINGS)."""
+    if name == "awr_trajectory":
+        return awr_weights(trajectory_advantages(progress), awr.trajectory_beta, awr.max_weight)
+    return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)
 
 
 def make_awr(ctx: WeightingContext, name: str = "awr") -> SampleWeighter:
     progress = load_progress(ctx.progress_path, ctx.meta)
-    weights = awr_weights(ADVANTAGES[name](progress), ctx.awr.beta, ctx.awr.max_weight)
+    weights = awr_frame_weights(name, progress, ctx.awr)
     return IndexedWeights(name, progress["index"].to_numpy(), weights, ctx.device)
 
 

@@ -107,7 +107,8 @@ def test_awr_trajectory_gives_every_step_its_episodes_standardised_final_progres
     weighter = get_weighting("awr_trajectory").make(context(tmp_path))
     weights, _ = weighter.compute_batch_weights({"index": torch.arange(sum(LENGTHS))})
     final = np.repeat([1.0, 0.4], LENGTHS)
-    expected = np.exp((final - final.mean()) / final.std())
+    z = (final - final.mean()) / final.std()
+    expected = np.minimum(np.exp(z / AWRConfig().trajectory_beta), 20.0)
     np.testing.assert_allclose(weights.numpy(), expected, rtol=1e-6)
 
 
@@ -156,5 +157,7 @@ def test_unknown_weighting_lists_known_ones():
 
 
 def test_awr_config_rejects_non_positive_temperature():
-    with pytest.raises(ValueError, match="beta"):
+    with pytest.raises(ValueError, match="--awr.beta must be > 0"):
         AWRConfig(beta=0.0)
+    with pytest.raises(ValueError, match="--awr.trajectory_beta must be > 0"):
+        AWRConfig(trajectory_beta=-1.0)
