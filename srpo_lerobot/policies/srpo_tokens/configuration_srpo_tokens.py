@@ -41,7 +41,8 @@ class SRPOTokensConfig(PreTrainedConfig):
     task_vocab_size: int = 1024
     task_embedding_dim: int = 64
     hidden_dim: int = 256
-    # Read observation.environment_state (privileged sim object poses); off to match a real robot.
+    # Read observation.environment_state (TCP position + task keypoints relative to the TCP, what
+    # a perception stack reports); off by default: images + joint state only.
     use_env_state: bool = False
 
     # select_action: 0 = greedy (argmax) decoding; > 0 = sample at this temperature.
