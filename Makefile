@@ -22,7 +22,7 @@ PYTEST_ARGS ?=
 .PHONY: help venv sysdeps demo test bench lint format lock clean-venv
 
 help:
-	@echo "make demo    record, score, train (AWR vs BC), eval and plot on the embedded default"
+	@echo "make demo    record, score, train (AWR variants vs BC), eval and plot on the embedded default"
 	@echo "make test    run the test suite (creates the venv on first use)"
 	@echo "make bench   run the benchmarks, writing bench/results/*.json"
 	@echo "make lint    ruff check + format check"
