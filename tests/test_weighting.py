@@ -157,7 +157,7 @@ def test_unknown_weighting_lists_known_ones():
 
 
 def test_awr_config_rejects_non_positive_temperature():
-    with pytest.raises(ValueError, match="--awr.beta must be > 0"):
+    with pytest.raises(ValueError, match=r"--awr\.beta must be > 0"):
         AWRConfig(beta=0.0)
-    with pytest.raises(ValueError, match="--awr.trajectory_beta must be > 0"):
+    with pytest.raises(ValueError, match=r"--awr\.trajectory_beta must be > 0"):
         AWRConfig(trajectory_beta=-1.0)
