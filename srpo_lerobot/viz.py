@@ -260,10 +260,14 @@ def visualize(cfg: VizConfig) -> dict:
         tmp_rrd = cfg.save.with_name(f".{cfg.save.name}.tmp")
         rec.save(tmp_rrd, default_blueprint=blueprint)
     elif cfg.serve:
+        # The blueprint is sent once the server is up, not passed to serve_grpc: rerun holds the
+        # GIL while it installs the sink, and dropping the blueprint's pyarrow-backed data on its
+        # server thread needs the GIL, a deadlock that hung `--serve` now and then (seen in CI).
         uri = serve_or_explain(
-            lambda: rec.serve_grpc(grpc_port=cfg.grpc_port, default_blueprint=blueprint),
+            lambda: rec.serve_grpc(grpc_port=cfg.grpc_port),
             f"gRPC port {cfg.grpc_port}", "--grpc_port",
         )  # fmt: skip
+        rec.send_blueprint(blueprint)
         serve_or_explain(
             lambda: rr.serve_web_viewer(web_port=cfg.web_port, open_browser=False, connect_to=uri),
             f"web port {cfg.web_port}", "--web_port",
