@@ -68,7 +68,6 @@ def timed(work: Path, key: str, run) -> float:
     if not path.is_file():
         start = time.perf_counter()
         run()
-        path.parent.mkdir(parents=True, exist_ok=True)
         write_json_atomically(path, {"wall_s": time.perf_counter() - start})
     return stage_seconds(work, key)
 
@@ -162,9 +161,8 @@ def frames_with_weights(dataset: Path, arm: str) -> pd.DataFrame:
     return frames
 
 
-def weights_by_mode(dataset: Path, arm: str) -> dict[str, dict[str, float]]:
+def weights_by_mode(frames: pd.DataFrame) -> dict[str, dict[str, float]]:
     """Mean AWR weight and share of all weight per expert mode: what AWR imitates."""
-    frames = frames_with_weights(dataset, arm)
     total = frames["weight"].sum()
     return {
         str(mode): {
@@ -194,13 +192,17 @@ def goals(arms: dict) -> dict[str, bool]:
     return verdict
 
 
-def weights_by_stage(dataset: Path, task: str, arm: str) -> dict[str, float]:
+def sim_progress(dataset: Path) -> pd.DataFrame:
+    """Each frame's ground-truth sim stage progress, by dataset `index`."""
+    columns = ["index", "sim.progress"]
+    return pd.concat(pd.read_parquet(f, columns=columns) for f in dataset.glob("data/*/*.parquet"))
+
+
+def weights_by_stage(frames: pd.DataFrame, truth: pd.DataFrame, task: str) -> dict[str, float]:
     """Mean AWR weight of successful episodes' frames per ground-truth sim stage: whether the
     progress model rewards the grasp as much as the approach."""
     stages = ("start", *TASKS[task].stages)
-    columns = ["index", "sim.progress"]
-    data = pd.concat(pd.read_parquet(f, columns=columns) for f in dataset.glob("data/*/*.parquet"))
-    frames = frames_with_weights(dataset, arm).merge(data, on="index")
+    frames = frames.merge(truth, on="index")
     frames = frames[frames["success"]]
     progress = np.asarray(frames["sim.progress"].tolist(), dtype=float).reshape(-1)
     stage = np.minimum((progress * (len(stages) - 1)).astype(int), len(stages) - 2)
@@ -279,16 +281,15 @@ def main(cfg: PolicyBenchConfig) -> None:
             results[task][arm] = summarise_arm(infos, list(cfg.train_seeds), wall)
             r = results[task][arm]
             print(f"{task} {arm}: {r['success_rate']:.1%} {r['ci95']} over {r['n_episodes']}")
-        analysis[task] = {
-            "command": command,
-            **{
-                f"{arm}_weights_by_expert_mode": weights_by_mode(dataset, arm)
-                for arm in AWR_WEIGHTINGS
-            },
-            **{
-                f"{arm}_weight_of_successes_by_sim_stage": weights_by_stage(dataset, task, arm)
-                for arm in AWR_WEIGHTINGS
-            },
+        analysis[task] = {"command": command}
+        truth = sim_progress(dataset)
+        for arm in AWR_WEIGHTINGS:
+            frames = frames_with_weights(dataset, arm)
+            analysis[task][f"{arm}_weights_by_expert_mode"] = weights_by_mode(frames)
+            analysis[task][f"{arm}_weight_of_successes_by_sim_stage"] = weights_by_stage(
+                frames, truth, task
+            )
+        analysis[task] |= {
             "record_s": stage_seconds(work, "record"),
             "score_s": stage_seconds(work, "score"),
         }
@@ -311,7 +312,6 @@ def main(cfg: PolicyBenchConfig) -> None:
             "goals": {task: goals(arms) for task, arms in results.items()},
         },
     }
-    cfg.output.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomically(cfg.output, payload)
     write_text_atomically(cfg.output.with_suffix(".md"), markdown(results, command))
     print(f"wrote {cfg.output} and {cfg.output.with_suffix('.md')}")
