@@ -29,7 +29,7 @@ from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETR
 
 from sim_xarm7.bench import write_json_atomic
 from srpo_lerobot.per_sample_loss import PerSampleLossModel
-from srpo_lerobot.train import decode_policy_videos_only
+from srpo_lerobot.train import use_policy_frames_reader
 from srpo_lerobot.weighting import (
     AWRConfig,
     RABCConfig,
@@ -92,7 +92,7 @@ def per_frame_loss(
         delta_timestamps=resolve_delta_timestamps(policy.config, meta),
         video_backend="pyav",
     )
-    decode_policy_videos_only(dataset, policy.config)
+    use_policy_frames_reader(dataset, policy.config)
     loader = torch.utils.data.DataLoader(dataset, batch_size=64, shuffle=False)
     model = PerSampleLossModel(policy)
     torch.manual_seed(seed)  # diffusion losses draw noise

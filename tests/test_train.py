@@ -12,6 +12,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -410,3 +411,30 @@ def test_weighted_sampling_with_per_batch_weights_is_refused(dataset_root, tmp_p
             "--weighted_sampling=true", "--steps=2", f"--output_dir={tmp_path / 'r'}", "--seed=1"]  # fmt: skip
     with pytest.raises(ValueError, match="--weighted_sampling=false"):
         run_train(monkeypatch, *args)
+
+
+@pytest.mark.parametrize("episodes", [None, [1, 3]])
+def test_policy_frames_reader_gives_lerobots_items(dataset_root, episodes):
+    """Rows and action chunks served from memory equal LeRobot's own reads, padding included."""
+    args = dict(
+        root=dataset_root,
+        episodes=episodes,
+        delta_timestamps={"action": [i / 10 for i in range(4)]},
+        video_backend="pyav",
+    )
+    stock = LeRobotDataset("local/synthetic", **args)
+    fast = LeRobotDataset("local/synthetic", **args)
+    # The reader only asks which cameras the policy reads: the front one here.
+    policy = SimpleNamespace(image_features={"observation.images.front": None})
+    train_module.use_policy_frames_reader(fast, policy)
+    assert isinstance(fast.reader.hf_dataset, train_module.FramesInMemory)
+    assert len(fast) == len(stock)
+    for i in range(len(stock)):
+        want, got = stock[i], fast[i]
+        assert set(got) == set(want) - {"observation.images.wrist"}
+        for key, value in got.items():
+            if isinstance(value, torch.Tensor):
+                assert value.dtype == want[key].dtype, key
+                torch.testing.assert_close(value, want[key], rtol=0, atol=0, msg=key)
+            else:
+                assert value == want[key], key
