@@ -2,8 +2,11 @@
 # observation.environment_state, whose TCP-relative keypoints make layouts learnable), 10-step
 # chunks of which 5 are executed before re-planning, lr 3e-4 (ACT's 1e-5 default is for a
 # pretrained backbone: 1e-4 gave 4/30, 3e-4 18/30 for filtered BC on put_apple, 30 eval episodes).
-# Weighted sampling: 3,000 steps of filtered BC give 18/30 where 1,500 give 1/30, so the policy is
-# data-hungry here, and weighting the loss (AWR's effective batch is 20-60 %) starves it.
+# Steps: the policy is data-hungry here. Filtered BC on put_apple, validation seeds 100000-100029
+# (30 episodes, never the benchmark's evaluation seeds): 17/30 at 2,500 steps, 28/30 at 5,000,
+# 30/30 at 7,500 and 10,000; awr_trajectory 17, 29, 25, 25/30. 8,000 steps keep an arm (2 seeds,
+# trained and evaluated) within 30 minutes on 2 cores.
+# Weighted sampling: weighting the loss instead (AWR's effective batch is 20-60 %) starves it.
 #   srpo-train --config_path=policies/act_state_bench.yaml --dataset.root=DIR --weighting=awr --output_dir=OUT --seed=S
 policy:
   type: act
@@ -23,6 +26,6 @@ weighting: awr
 # Frames drawn in proportion to their weight (full batches; a no-op for bc / filtered_bc).
 weighted_sampling: true
 batch_size: 64
-steps: 3000
-save_freq: 1000
+steps: 8000
+save_freq: 2000
 log_freq: 100
