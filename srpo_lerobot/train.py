@@ -92,7 +92,7 @@ class SRPOTrainConfig(TrainPipelineConfig):
     progress_path: Path | None = None
     # Draw frames in proportion to their weight (plain mean loss) instead of weighting the loss
     # of uniformly drawn frames: the same objective with full batches (WeightedFrameSampler).
-    # Only for weightings with a fixed weight per frame (awr, bc, filtered_bc).
+    # Only for weightings with a fixed weight per frame (all but rabc).
     weighted_sampling: bool = False
     # Observation features the policy reads (e.g. state only); None = all of the dataset's.
     input_features: list[str] | None = None
@@ -122,7 +122,12 @@ class SRPOTrainConfig(TrainPipelineConfig):
         return {name: hint for name, (is_set, hint) in options.items() if is_set}
 
     def validate(self) -> None:
-        get_weighting(self.weighting)
+        weighting = get_weighting(self.weighting)
+        if self.weighted_sampling and not weighting.fixed_per_frame:
+            raise ValueError(
+                f"--weighted_sampling=true needs a fixed weight per frame; --weighting="
+                f"{self.weighting} computes its weights per batch: use --weighted_sampling=false"
+            )
         if self.seed is None:
             raise ValueError("--seed is required: runs must be reproducible")
         unsupported = self.unsupported_options()
@@ -389,11 +394,6 @@ def train(cfg: SRPOTrainConfig) -> Path:
     )
     bounds = dataset.meta.episodes["dataset_from_index"], dataset.meta.episodes["dataset_to_index"]
     if cfg.weighted_sampling:
-        if not isinstance(weighter, IndexedWeights):
-            raise ValueError(
-                f"--weighted_sampling=true needs a fixed weight per frame; --weighting="
-                f"{cfg.weighting} computes its weights per batch: use --weighted_sampling=false"
-            )
         sampler = WeightedFrameSampler(*bounds, weights_of=weighter.weights_of, **sampler_args)
         frames, _ = dataset_frames(meta)  # the weight is in the draw: every loss counts once
         weighter = IndexedWeights("sampled", frames, np.ones(len(frames)), device)

@@ -270,10 +270,12 @@ def make_rabc(ctx: WeightingContext) -> SampleWeighter:
 
 @dataclass(frozen=True)
 class Weighting:
-    """A registered weighting: how to build its weighter and whether it trains on successes only."""
+    """A registered weighting: how to build its weighter, whether it trains on successes only and
+    whether each frame has one fixed weight (what `--weighted_sampling` draws by)."""
 
     make: Callable[[WeightingContext], SampleWeighter]
     successes_only: bool = False
+    fixed_per_frame: bool = True
 
 
 WEIGHTINGS: dict[str, Weighting] = {
@@ -281,7 +283,7 @@ WEIGHTINGS: dict[str, Weighting] = {
     "awr_trajectory": Weighting(make_awr_trajectory),
     "bc": Weighting(make_uniform),
     "filtered_bc": Weighting(make_uniform, successes_only=True),
-    "rabc": Weighting(make_rabc),
+    "rabc": Weighting(make_rabc, fixed_per_frame=False),  # weights from each batch's chunks
 }
 
 
