@@ -50,7 +50,10 @@ class ProgressBenchConfig:
     # A fitted world-model checkpoint to use instead of fitting one.
     world_model_path: str | None = None
     world_model: WorldModelConfig = field(default_factory=WorldModelConfig)
-    encoders: list[str] = field(default_factory=lambda: ["world_model", "random_cnn", "pixel"])
+    # Encoder types; TYPE:AGGREGATION scores one with another aggregation (progress.AGGREGATIONS).
+    encoders: list[str] = field(
+        default_factory=lambda: ["world_model", "world_model:extremes", "random_cnn", "pixel"]
+    )
     # Local V-JEPA 2 folder; when given, `vjepa2` is benchmarked too.
     vjepa2_path: str | None = None
     # The paper's benchmark normalises failures per episode (appendix B: farthest prefix -> 0, zero
@@ -175,11 +178,16 @@ def oracle_state_ceiling(reader: EpisodeReader, episodes: list[int], cfg: Progre
 def encoder_config(
     name: str, cfg: ProgressBenchConfig, world_model_path: str | None
 ) -> EncoderConfig:
-    if name == "world_model":
-        return WorldModelConfig(**{**asdict(cfg.world_model), "path": world_model_path})
-    if name == "vjepa2":
-        return EncoderConfig.get_choice_class("vjepa2")(path=cfg.vjepa2_path)
-    return EncoderConfig.get_choice_class(name)()
+    """The config of benchmark entry `name`: an encoder type, optionally `:AGGREGATION`."""
+    kind, _, aggregation = name.partition(":")
+    if kind == "world_model":
+        encoder = WorldModelConfig(**{**asdict(cfg.world_model), "path": world_model_path})
+    elif kind == "vjepa2":
+        encoder = EncoderConfig.get_choice_class("vjepa2")(path=cfg.vjepa2_path)
+    else:
+        encoder = EncoderConfig.get_choice_class(kind)()
+    encoder.aggregation = aggregation or None
+    return encoder
 
 
 def plot_curves(results: dict, truths: dict, path: Path, per_kind: int = 4) -> None:
@@ -245,7 +253,7 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
     if world_model_path is not None:
         record = json.loads((Path(world_model_path) / "config.json").read_text())
         fit_seconds, fit_root = record["fit_seconds"], record["dataset_root"]
-    if "world_model" in names and world_model_path is None:
+    if any(n.partition(":")[0] == "world_model" for n in names) and world_model_path is None:
         fit_reader = EpisodeReader(
             DatasetConfig(
                 **{
@@ -293,7 +301,7 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
             dataset=DatasetConfig(**{**asdict(cfg.dataset), "episodes": episodes}),
             encoder=encoder_config(name, cfg, world_model_path),
             progress=cfg.progress,
-            output_dir=work / f"score_{name}",
+            output_dir=work / f"score_{name.replace(':', '_')}",
             seed=cfg.seed,
         )
         result = score_dataset(score_cfg)

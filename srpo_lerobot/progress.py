@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-AGGREGATIONS = ("mean", "last")
+AGGREGATIONS = ("mean", "extremes", "last")
 FAILURE_REWARDS = ("sigmoid", "episode_max")
 METRICS = ("l2", "l1")
 
@@ -24,14 +24,22 @@ METRICS = ("l2", "l1")
 def causal_prefix_embeddings(features: np.ndarray, aggregation: str = "mean") -> np.ndarray:
     """Embedding of the context [0..t] for every t from per-step features, in O(T).
 
-    `mean` is a running mean (the mean-pooled video embedding of the prefix); `last` keeps the
-    current frame only (the paper's pixel baseline).
+    `mean` is a running mean (the mean-pooled video embedding of the prefix). `extremes` is the
+    running per-dimension maximum and minimum side by side: each approaches its full-video value
+    monotonically, so a success's distance to its own video never increases (it stays level only
+    while no dimension reaches a new extreme, e.g. in a pause). `last` keeps the current frame only
+    (the paper's pixel baseline).
     """
     features = np.asarray(features, dtype=np.float64)
     if features.ndim != 2 or len(features) == 0:
         raise ValueError(f"features must be a non-empty (T, D) array, got shape {features.shape}")
     if aggregation == "mean":
         return np.cumsum(features, axis=0) / np.arange(1, len(features) + 1)[:, None]
+    if aggregation == "extremes":
+        return np.concatenate(
+            [np.maximum.accumulate(features, axis=0), np.minimum.accumulate(features, axis=0)],
+            axis=1,
+        )
     if aggregation == "last":
         return features
     raise ValueError(f"Unknown aggregation {aggregation!r}; choose one of {AGGREGATIONS}.")

@@ -41,6 +41,7 @@ from srpo_lerobot.episodes import (
     dataset_fingerprint,
 )
 from srpo_lerobot.progress import (
+    AGGREGATIONS,
     FAILURE_REWARDS,
     FailureScale,
     causal_prefix_embeddings,
@@ -96,6 +97,10 @@ class ScoreConfig:
         if self.progress.failure_reward not in FAILURE_REWARDS:
             raise ValueError(
                 f"--progress.failure_reward={self.progress.failure_reward!r} is not one of {FAILURE_REWARDS}."
+            )
+        if self.encoder.aggregation not in (None, *AGGREGATIONS):
+            raise ValueError(
+                f"--encoder.aggregation={self.encoder.aggregation!r} is not one of {AGGREGATIONS}."
             )
         if not 0 <= self.progress.alpha <= 1:
             raise ValueError(f"--progress.alpha={self.progress.alpha} must be in [0, 1].")

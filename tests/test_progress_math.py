@@ -38,6 +38,16 @@ def test_running_mean_equals_mean_of_each_prefix(features):
     np.testing.assert_array_equal(causal_prefix_embeddings(features, "last"), features)
 
 
+@settings(max_examples=40, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(2, 40), st.integers(1, 6)), elements=finite))
+def test_extremes_make_a_success_progress_never_fall(features):
+    """Running max and min approach the full video's monotonically: progress never decreases."""
+    prefix = causal_prefix_embeddings(features, "extremes")
+    np.testing.assert_array_equal(prefix[-1], np.r_[features.max(axis=0), features.min(axis=0)])
+    progress = success_progress(distances(prefix, prefix[-1:]))
+    assert progress[-1] == 1.0 and (np.diff(progress) >= -1e-12).all()
+
+
 def test_prefix_embeddings_reject_bad_input():
     with pytest.raises(ValueError, match="non-empty"):
         causal_prefix_embeddings(np.zeros((0, 3)))

@@ -240,3 +240,21 @@ def test_every_step_names_its_nearest_success_centre(root, tmp_path):
             progress = table["progress"][rows]
             order = np.argsort(distance)
             assert (np.diff(progress[order]) <= 1e-6).all()
+
+
+def test_unknown_aggregation_lists_the_known_ones(root, tmp_path):
+    cfg = _config(root, tmp_path, encoder=PixelEncoderConfig(aggregation="median"))
+    with pytest.raises(ValueError, match=r"--encoder.aggregation='median'.*extremes"):
+        cfg.validate()
+
+
+def test_aggregation_option_changes_the_prefix_embeddings(root, tmp_path):
+    """`--encoder.aggregation=extremes`: every success's progress is non-decreasing."""
+    result = score_dataset(
+        _config(root, tmp_path, encoder=PixelEncoderConfig(aggregation="extremes"))
+    )
+    assert result.summary["encoder"]["aggregation"] == "extremes"
+    for episode in result.episodes:
+        if episode["success"]:
+            curve = result.table["progress"][slice(*episode["rows"])]
+            assert (np.diff(curve) >= -1e-9).all() and curve[-1] == pytest.approx(1.0)

@@ -30,6 +30,9 @@ class EncoderConfig(draccus.ChoiceRegistry, abc.ABC):
     batch_size: int = 256
     # torch device ("cpu", "cuda").
     device: str = "cpu"
+    # How per-step features become prefix embeddings (progress.AGGREGATIONS: mean, extremes,
+    # last); None: the encoder's own (mean; pixel: last).
+    aggregation: str | None = None
 
     @property
     def type(self) -> str:
@@ -39,13 +42,17 @@ class EncoderConfig(draccus.ChoiceRegistry, abc.ABC):
 class Encoder(abc.ABC):
     """Maps uint8 frames (T, H, W, 3) to per-step features (T, D)."""
 
-    # How per-step features become the embedding of the context [0..t].
-    aggregation: ClassVar[str] = "mean"
+    # How per-step features become the embedding of the context [0..t], unless the config says.
+    default_aggregation: ClassVar[str] = "mean"
     # Distance between embeddings ("l2" or "l1").
     metric: ClassVar[str] = "l2"
 
     def __init__(self, cfg: EncoderConfig):
         self.cfg = cfg
+
+    @property
+    def aggregation(self) -> str:
+        return self.cfg.aggregation or self.default_aggregation
 
     @classmethod
     def build(

@@ -16,7 +16,7 @@ class PixelEncoderConfig(EncoderConfig):
 
 @register_encoder("pixel", PixelEncoderConfig)
 class PixelEncoder(Encoder):
-    aggregation = "last"
+    default_aggregation = "last"
     metric = "l1"
 
     def frame_features(self, frames: np.ndarray) -> np.ndarray:

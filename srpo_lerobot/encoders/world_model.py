@@ -224,7 +224,9 @@ def fit_world_model(
 def training_recipe(cfg: WorldModelConfig, reader: EpisodeReader, seed: int) -> dict:
     """What determines the fitted weights (not where they are saved or how they are run)."""
     settings = {
-        k: v for k, v in asdict(cfg).items() if k not in ("path", "save_to", "batch_size", "device")
+        k: v
+        for k, v in asdict(cfg).items()
+        if k not in ("path", "save_to", "batch_size", "device", "aggregation")
     }
     return {
         "settings": settings,
