@@ -286,6 +286,9 @@ def main(cfg: PolicyBenchConfig) -> None:
         for arm in AWR_WEIGHTINGS:
             frames = frames_with_weights(dataset, arm)
             analysis[task][f"{arm}_weights_by_expert_mode"] = weights_by_mode(frames)
+            analysis[task][f"{arm}_weight_share_of_failed_episodes"] = float(
+                frames.loc[~frames["success"], "weight"].sum() / frames["weight"].sum()
+            )
             analysis[task][f"{arm}_weight_of_successes_by_sim_stage"] = weights_by_stage(
                 frames, truth, task
             )

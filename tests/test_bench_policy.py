@@ -46,6 +46,10 @@ def test_policy_bench_writes_the_schema_and_reuses_finished_work(tmp_path, monke
         shares = results["_meta"]["analysis"]["put_apple"][f"{awr}_weights_by_expert_mode"]
         assert sum(m["weight_share"] for m in shares.values()) == pytest.approx(1.0)
         assert sum(m["frame_share"] for m in shares.values()) == pytest.approx(1.0)
+        on_failures = results["_meta"]["analysis"]["put_apple"][
+            f"{awr}_weight_share_of_failed_episodes"
+        ]
+        assert 0.0 <= on_failures <= 1.0
         goals = results["_meta"]["goals"]["put_apple"]
         assert {f"{awr}_above_bc_disjoint_ci", f"{awr}_at_least_90_percent"} <= set(goals)
     table = output.with_suffix(".md").read_text()
