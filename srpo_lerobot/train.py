@@ -231,6 +231,8 @@ class FramesInMemory:
         return len(self.hf_dataset)
 
     def __getattr__(self, name: str):
+        if name == "hf_dataset":  # not set yet, e.g. while unpickling in a DataLoader worker
+            raise AttributeError(name)
         return getattr(self.hf_dataset, name)
 
 

@@ -8,6 +8,7 @@ episodes and are noise in failed ones. The progress file's advantages are +1 on 
 
 import json
 import math
+import pickle
 import shutil
 import subprocess
 import sys
@@ -428,6 +429,7 @@ def test_policy_frames_reader_gives_lerobots_items(dataset_root, episodes):
     policy = SimpleNamespace(image_features={"observation.images.front": None})
     train_module.use_policy_frames_reader(fast, policy)
     assert isinstance(fast.reader.hf_dataset, train_module.FramesInMemory)
+    fast = pickle.loads(pickle.dumps(fast))  # as DataLoader workers (--num_workers > 0) get it
     assert len(fast) == len(stock)
     for i in range(len(stock)):
         want, got = stock[i], fast[i]
