@@ -139,7 +139,7 @@ def test_hashed_word_tokenizer_is_deterministic_and_case_insensitive():
     assert (ids[~mask] == 0).all() and (ids[mask] > 0).all()
     # Fixed ids (a checkpoint's embedding rows depend on them): BLAKE2b, not Python's salted hash.
     digest = hashlib.blake2b(b"apple", digest_size=8).digest()
-    assert tokenizer.word_id("apple") == 1 + int.from_bytes(digest, "little") % 1023
+    assert ids[0, 2] == 1 + int.from_bytes(digest, "little") % 1023
     assert tokenizer(["a b c d e"], max_length=3)["input_ids"].shape == (1, 3)
 
 

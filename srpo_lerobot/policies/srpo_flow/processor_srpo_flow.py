@@ -1,14 +1,8 @@
-"""Processors of `srpo_flow`: LeRobot's default steps plus a task tokeniser that needs no download.
-
-The task string is split into lower-cased words, each hashed to an id with BLAKE2b (stable across
-processes and machines, unlike Python's `hash`). No vocabulary file exists, so a checkpoint loads
-offline and an unseen instruction still gets ids; colliding words share an embedding row.
-"""
+"""Processors of `srpo_flow`: LeRobot's default steps plus a task tokeniser that needs no download
+(hashed words, `srpo_lerobot.policies.task_words`)."""
 
 from __future__ import annotations
 
-import hashlib
-import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,9 +16,10 @@ from lerobot.processor import (
     make_policy_processor_pipelines,
 )
 
+from srpo_lerobot.policies.task_words import task_word_ids
+
 from .configuration_srpo_flow import SRPOFlowConfig
 
-WORD = re.compile(r"[a-z0-9]+")
 PAD_ID = 0
 
 
@@ -35,11 +30,6 @@ class HashedWordTokenizer:
         if vocab_size < 2:
             raise ValueError(f"vocab_size must be >= 2 (id 0 is padding), got {vocab_size}")
         self.vocab_size = vocab_size
-
-    def word_id(self, word: str) -> int:
-        """The id of one word, in [1, vocab_size)."""
-        digest = hashlib.blake2b(word.encode(), digest_size=8).digest()
-        return 1 + int.from_bytes(digest, "little") % (self.vocab_size - 1)
 
     def __call__(
         self,
@@ -57,7 +47,7 @@ class HashedWordTokenizer:
         if padding_side not in ("left", "right"):
             raise ValueError(f"padding_side must be 'left' or 'right', got {padding_side!r}")
         texts = [text] if isinstance(text, str) else list(text)
-        ids = [[self.word_id(w) for w in WORD.findall(t.lower())] for t in texts]
+        ids = [task_word_ids(t, self.vocab_size) for t in texts]
         if truncation:
             ids = [row[:max_length] for row in ids]
         width = max([max_length if padding == "max_length" else 1, *map(len, ids)])

@@ -9,8 +9,6 @@ sample, padded chunk steps masked, so AWR / BC sample weighting applies).
 
 from __future__ import annotations
 
-import re
-import zlib
 from collections import deque
 from collections.abc import Sequence
 
@@ -21,20 +19,16 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor, nn
 
 from srpo_lerobot.policies.srpo_tokens.configuration_srpo_tokens import SRPOTokensConfig
+from srpo_lerobot.policies.task_words import task_word_ids
 
 
-def task_word_ids(tasks: list[str], vocab_size: int) -> tuple[Tensor, Tensor]:
-    """Hash each task's lower-cased words into [0, vocab_size): flat ids and bag offsets.
-
-    crc32, not Python's salted `hash`, so ids are the same in every process and run.
-    """
+def task_bags(tasks: list[str], vocab_size: int) -> tuple[Tensor, Tensor]:
+    """Each task's hashed word ids (`task_words`), flat, and the offsets of each task's bag."""
     ids: list[int] = []
     offsets: list[int] = []
     for task in tasks:
         offsets.append(len(ids))
-        ids.extend(
-            zlib.crc32(w.encode()) % vocab_size for w in re.findall(r"[a-z0-9]+", task.lower())
-        )
+        ids.extend(task_word_ids(task, vocab_size))
     return torch.tensor(ids, dtype=torch.long), torch.tensor(offsets, dtype=torch.long)
 
 
@@ -141,7 +135,7 @@ class SRPOTokensPolicy(PreTrainedPolicy):
         tasks = batch.get("task", [""] * size)
         if isinstance(tasks, str):
             tasks = [tasks] * size
-        ids, offsets = task_word_ids(list(tasks), self.config.task_vocab_size)
+        ids, offsets = task_bags(list(tasks), self.config.task_vocab_size)
         device = parts[0].device
         parts.append(self.task_embedding(ids.to(device), offsets.to(device)))
         hidden = self.trunk(torch.cat(parts, dim=-1))
