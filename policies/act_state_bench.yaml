@@ -6,6 +6,9 @@
 # (30 episodes, never the benchmark's evaluation seeds): 17/30 at 2,500 steps, 28/30 at 5,000,
 # 30/30 at 7,500 and 10,000; awr_trajectory 17, 29, 25, 25/30. 8,000 steps keep an arm (2 seeds,
 # trained and evaluated) within 30 minutes on 2 cores.
+# Learning rate: cosine decay from 3e-4 to 3e-6 (200 warm-up steps) instead of ACT's constant rate,
+# whose last checkpoint depends on where the noise leaves it: awr_trajectory, validation seeds,
+# 50 episodes, training seeds 0 / 1: constant 49 / 20 of 50 (4,000 steps: 47 / 9), cosine 49 / 48.
 # Weighted sampling: weighting the loss instead (AWR's effective batch is 20-60 %) starves it.
 #   srpo-train --config_path=policies/act_state_bench.yaml --dataset.root=DIR --weighting=awr --output_dir=OUT --seed=S
 policy:
@@ -20,7 +23,19 @@ policy:
   n_decoder_layers: 1
   n_vae_encoder_layers: 2
   latent_dim: 16
-  optimizer_lr: 3.0e-4
+# LeRobot's ACT preset has no scheduler: the optimizer and scheduler are given here instead.
+use_policy_training_preset: false
+optimizer:
+  type: adamw
+  lr: 3.0e-4
+  weight_decay: 1.0e-4  # ACT's default
+  grad_clip_norm: 10.0
+scheduler:
+  type: cosine_decay_with_warmup
+  num_warmup_steps: 200
+  num_decay_steps: 8000
+  peak_lr: 3.0e-4
+  decay_lr: 3.0e-6
 input_features: [observation.state, observation.environment_state]
 weighting: awr
 # Frames drawn in proportion to their weight (full batches; a no-op for bc / filtered_bc).
