@@ -2,8 +2,8 @@
 
 Each stage is one of the real commands (srpo-record, srpo-score, srpo-train, srpo-eval,
 srpo-viz) run with the demo recipes (`datasets/demo.yaml`, `policies/act_state_bench.yaml`);
-this module only sequences them and writes `report.md`. A stage whose command line is unchanged
-and whose outputs exist is reused, so a re-run after an interruption continues where it stopped.
+this module only sequences them and writes `report.md`. A stage whose command line and recipe
+files are unchanged and whose outputs exist is reused, so a re-run after an interruption continues where it stopped.
 
     srpo-demo --output_dir=outputs/demo --seed=0        # make demo
     srpo-demo --force=true                               # make demo FORCE=1
@@ -11,6 +11,7 @@ and whose outputs exist is reused, so a re-run after an interruption continues w
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import shutil
@@ -70,6 +71,15 @@ class Stage:
     clear: Path | None = None
     # Stages whose outputs this one reads: when one of them re-ran, this one re-runs too.
     inputs: list[str] = field(default_factory=list)
+
+    def recipe_digests(self) -> dict[str, str]:
+        """SHA-256 of each `--config_path=` recipe: an edited recipe is a changed command."""
+        prefix = "--config_path="
+        return {
+            arg[len(prefix) :]: hashlib.sha256(Path(arg[len(prefix) :]).read_bytes()).hexdigest()
+            for arg in self.argv
+            if arg.startswith(prefix)
+        }
 
 
 def plan(cfg: DemoConfig) -> list[Stage]:
@@ -159,13 +169,18 @@ def plan(cfg: DemoConfig) -> list[Stage]:
 
 
 def run_stage(stage: Stage, state_dir: Path, inputs_changed: bool) -> float | None:
-    """Run a stage unless it finished before with the same command on unchanged inputs.
+    """Run a stage unless it finished before with the same command and recipes on unchanged inputs.
 
     Returns the seconds it ran, or None when its earlier output was reused.
     """
     stamp = state_dir / f"{stage.name}.json"
     recorded = json.loads(stamp.read_text()) if stamp.is_file() else None
-    same_command = recorded is not None and recorded["argv"] == stage.argv and not inputs_changed
+    command = {"argv": stage.argv, "recipes": stage.recipe_digests()}
+    same_command = (
+        recorded is not None
+        and {key: recorded.get(key) for key in command} == command
+        and not inputs_changed
+    )
     if same_command and recorded["finished"] and stage.done_file.exists():
         logger.info("[%s] reused (same command, output exists)", stage.name)
         return None
@@ -174,7 +189,7 @@ def run_stage(stage: Stage, state_dir: Path, inputs_changed: bool) -> float | No
         argv += stage.resume_argv  # interrupted earlier: continue instead of starting over
     elif stage.clear is not None and stage.clear.exists():
         shutil.rmtree(stage.clear)
-    write_json_atomically(stamp, {"argv": stage.argv, "finished": False})
+    write_json_atomically(stamp, {**command, "finished": False})
     logger.info("[%s] %s", stage.name, " ".join(argv))
     start = time.perf_counter()
     # The commands are this environment's console scripts, found beside its Python.
@@ -184,7 +199,7 @@ def run_stage(stage: Stage, state_dir: Path, inputs_changed: bool) -> float | No
         raise SystemExit(
             f"srpo-demo: stage {stage.name!r} failed (exit {result.returncode}); re-run to resume it"
         )
-    write_json_atomically(stamp, {"argv": stage.argv, "finished": True, "seconds": seconds})
+    write_json_atomically(stamp, {**command, "finished": True, "seconds": seconds})
     return seconds
 
 

@@ -35,6 +35,18 @@ def test_changed_command_clears_the_old_output(tmp_path: Path) -> None:
     assert not (tmp_path / "out" / "stale.txt").exists()
 
 
+def test_edited_recipe_redoes_the_stage(tmp_path: Path) -> None:
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text("steps: 100\n")
+    stage = _stage(tmp_path, WRITE_DONE)
+    stage.argv.append(f"--config_path={recipe}")
+    state = tmp_path / "state"
+    assert run_stage(stage, state, inputs_changed=False) is not None
+    assert run_stage(stage, state, inputs_changed=False) is None, "same recipe, output exists"
+    recipe.write_text("steps: 200\n")
+    assert run_stage(stage, state, inputs_changed=False) is not None, "the recipe was edited"
+
+
 def test_interrupted_stage_resumes_with_its_resume_flag(tmp_path: Path) -> None:
     state = tmp_path / "state"
     partial = tmp_path / "out" / "partial"
