@@ -48,7 +48,8 @@ class PolicyBenchConfig:
     # Evaluation episodes per trained policy; every arm and seed is evaluated on the same seeds.
     eval_episodes: int = 100
     # srpo-eval's --seed: episode i uses env seed eval_seed + i, away from the recording's seeds
-    # and from the validation seeds 100000-100029 the recipe's learning rate was chosen on.
+    # and from the validation seeds 100000-100049 the recipe's learning rate, steps and schedule
+    # were chosen on.
     eval_seed: int = 200_000
     policy_recipe: Path = REPO / "policies" / "act_state_bench.yaml"
     # Extra srpo-score / srpo-train flags (e.g. --encoder.steps=..., --steps=...). The default

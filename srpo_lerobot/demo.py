@@ -3,7 +3,8 @@
 Each stage is one of the real commands (srpo-record, srpo-score, srpo-train, srpo-eval,
 srpo-viz) run with the demo recipes (`datasets/demo.yaml`, `policies/act_state_bench.yaml`);
 this module only sequences them and writes `report.md`. A stage whose command line and recipe
-files are unchanged and whose outputs exist is reused, so a re-run after an interruption continues where it stopped.
+files are unchanged and whose outputs exist is reused, so a re-run after an interruption
+continues where it stopped.
 
     srpo-demo --output_dir=outputs/demo --seed=0        # make demo
     srpo-demo --force=true                               # make demo FORCE=1
@@ -75,11 +76,8 @@ class Stage:
     def recipe_digests(self) -> dict[str, str]:
         """SHA-256 of each `--config_path=` recipe: an edited recipe is a changed command."""
         prefix = "--config_path="
-        return {
-            arg[len(prefix) :]: hashlib.sha256(Path(arg[len(prefix) :]).read_bytes()).hexdigest()
-            for arg in self.argv
-            if arg.startswith(prefix)
-        }
+        recipes = [arg.removeprefix(prefix) for arg in self.argv if arg.startswith(prefix)]
+        return {path: hashlib.sha256(Path(path).read_bytes()).hexdigest() for path in recipes}
 
 
 def plan(cfg: DemoConfig) -> list[Stage]:

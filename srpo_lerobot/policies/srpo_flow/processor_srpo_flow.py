@@ -27,8 +27,6 @@ class HashedWordTokenizer:
     """Callable like a `transformers` tokenizer: texts -> `input_ids` and `attention_mask`."""
 
     def __init__(self, vocab_size: int):
-        if vocab_size < 2:
-            raise ValueError(f"vocab_size must be >= 2 (id 0 is padding), got {vocab_size}")
         self.vocab_size = vocab_size
 
     def __call__(
