@@ -272,6 +272,12 @@ def write_report(cfg: DemoConfig, seconds: dict[str, float | None]) -> Path:
 def main() -> None:
     configure_logging("%(message)s")
     cfg = draccus.parse(DemoConfig)
+    missing = [str(p) for p in (cfg.dataset_recipe, cfg.policy_recipe) if not Path(p).is_file()]
+    if missing:
+        raise SystemExit(
+            f"srpo-demo: recipe not found: {', '.join(missing)}; pass --dataset_recipe=FILE / "
+            "--policy_recipe=FILE (the defaults are datasets/demo.yaml, policies/act_state_bench.yaml)"
+        )
     out = cfg.output_dir.resolve()
     if cfg.force and out.exists():
         shutil.rmtree(out)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -79,3 +81,17 @@ def test_plan_runs_every_command_of_the_pipeline_with_the_seed(tmp_path: Path) -
     assert weightings == ["--weighting=awr_trajectory", "--weighting=awr", "--weighting=bc"]
     for stage in stages:
         assert all(name in {s.name for s in stages} for name in stage.inputs)
+
+
+def test_missing_recipe_is_refused_before_force_clears_the_outputs(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.md").write_text("an earlier run")
+    result = subprocess.run(
+        [sys.executable, "-m", "srpo_lerobot.demo", f"--output_dir={out}", "--force=true",
+         f"--policy_recipe={tmp_path / 'missing.yaml'}"],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert result.returncode != 0
+    assert "recipe not found" in result.stderr and "missing.yaml" in result.stderr
+    assert (out / "report.md").read_text() == "an earlier run"

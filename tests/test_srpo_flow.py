@@ -146,6 +146,8 @@ def test_hashed_word_tokenizer_is_deterministic_and_case_insensitive():
 def test_config_rejects_more_executed_steps_than_the_chunk():
     with pytest.raises(ValueError, match="n_action_steps"):
         tiny_config(n_action_steps=CHUNK + 1)
+    with pytest.raises(ValueError, match="tokenizer_vocab_size"):
+        tiny_config(tokenizer_vocab_size=1)
 
 
 def test_select_action_pops_the_predicted_chunk_then_samples_anew(policy):

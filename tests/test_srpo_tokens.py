@@ -188,3 +188,5 @@ def test_one_shot_fit_reproduces_the_demonstration():
 def test_config_rejects_more_action_steps_than_the_chunk():
     with pytest.raises(ValueError, match="n_action_steps"):
         tiny_config(chunk_size=4, n_action_steps=5)
+    with pytest.raises(ValueError, match="task_vocab_size"):
+        tiny_config(task_vocab_size=1)

@@ -80,6 +80,10 @@ class SRPOFlowConfig(PreTrainedConfig):
                 f"n_action_steps ({self.n_action_steps}) cannot exceed chunk_size "
                 f"({self.chunk_size}): a chunk holds the actions that can be executed"
             )
+        if self.tokenizer_vocab_size < 2:
+            raise ValueError(
+                f"tokenizer_vocab_size must be >= 2 (id 0 is padding), got {self.tokenizer_vocab_size}"
+            )
         if self.n_obs_steps != 1:
             raise ValueError(
                 f"srpo_flow reads one observation step, got n_obs_steps={self.n_obs_steps}"

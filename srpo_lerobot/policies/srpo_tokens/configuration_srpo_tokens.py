@@ -62,6 +62,10 @@ class SRPOTokensConfig(PreTrainedConfig):
             raise ValueError(
                 f"srpo_tokens reads one observation step, got n_obs_steps={self.n_obs_steps}"
             )
+        if self.task_vocab_size < 2:
+            raise ValueError(
+                f"task_vocab_size must be >= 2 (id 0 is padding), got {self.task_vocab_size}"
+            )
         if self.n_bins < 2:
             raise ValueError(f"n_bins must be >= 2, got {self.n_bins}")
         if self.temperature < 0:
