@@ -9,8 +9,10 @@ srpo-online twice from the one-shot checkpoint, --reward=srpo and --reward=binar
 seed (same initial states, the demonstration's layout first, and the same sampling seeds).
 Every stage skips what is already on disk and srpo-online resumes, so an interrupted benchmark
 continues. The success rate of a round is that of its own G x groups sampled rollouts (before
-that round's update); rounds_to_X is the first round whose success rate reaches X (round 0 is
-the one-shot policy itself), null if none did. Writes bench/results/online.json.
+that round's update); rounds_to_X is the first round whose trailing mean over --window_rounds
+rounds reaches X (one round of 16 rollouts has a 95 % interval some 45 points wide, so a single
+lucky round would decide it); round 0 is the one-shot policy itself; null if none did. Writes
+bench/results/online.json and online.png (success per round and its trailing mean).
 """
 
 import json
@@ -29,6 +31,7 @@ from srpo_lerobot.cli import configure_logging
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.online import LOG_FILE, OnlineConfig, run_online
+from srpo_lerobot.plots import plot_success_by_round
 
 ONE_SHOT_RECIPE = Path(__file__).resolve().parents[1] / "policies" / "srpo_tokens_one_shot.yaml"
 METHODS = {"srpo": "srpo", "grpo": "binary"}  # result key -> --reward
@@ -43,18 +46,31 @@ class OnlineBenchConfig:
     work_dir: Path = Path("outputs/bench_online")
     output: Path = Path("bench/results/online.json")
     image_size: int = 96
-    # One-shot SFT.
-    sft_steps: int = 3000
+    # One-shot SFT (the loss is ~0.1 nat per token by 2,000 steps on the one demonstration).
+    sft_steps: int = 2000
     sft_batch_size: int = 16
     # Episodes recorded (paper failure mix) to fit the world-model encoder on.
-    encoder_episodes: int = 20
-    world_model_steps: int = 1500
-    # Online rounds; the rest of the online recipe is srpo-online's defaults.
-    rounds: int = 30
-    group_size: int = 8
-    # Initial states per round: the demonstration's layout plus (initial_states - 1) new ones.
-    groups_per_round: int = 4
-    initial_states: int = 4
+    encoder_episodes: int = 10
+    world_model_steps: int = 500
+    # Online rounds; the rest of the online recipe is srpo-online's defaults unless set here.
+    rounds: int = 80
+    group_size: int = 16
+    # Initial states: the demonstration's layout plus (initial_states - 1) new ones. The one-shot
+    # policy never succeeds on a layout it has not seen (below), so such groups carry no signal
+    # for either method (the success band skips them): by default only the demonstrated layout.
+    groups_per_round: int = 1
+    initial_states: int = 1
+    # Rollout sampling temperature. The paper's 1.6 is for a VLA pre-trained on large data; the
+    # one-shot srpo_tokens policy on put_apple's demonstration layout succeeds greedily (1/1) and
+    # in 7/16 sampled rollouts at 0.2, 9/16 at 0.4, 3/16 at 0.7, 2/16 at 1.0, 1/16 at 1.6; on 7
+    # unseen layouts 0/1 greedy and 0/16 at every temperature <= 0.7 (1/16 on one at 1.0). 0.4
+    # starts near the paper's one-shot success (48.9 %).
+    temperature: float = 0.4
+    epochs: int = 2
+    # Which methods to run (e.g. one per process, side by side; a later run with both merges).
+    methods: list[str] = field(default_factory=lambda: list(METHODS))
+    # rounds_to_X reads the trailing mean success over this many rounds.
+    window_rounds: int = 5
     num_workers: int = 2
 
 
@@ -115,25 +131,46 @@ def world_model(cfg: OnlineBenchConfig, task: str, work: Path) -> Path:
     return out
 
 
-def rounds_to(success_by_round: list[float], threshold: float) -> int | None:
-    """First round whose success rate reaches `threshold` (round 0 = before any update)."""
-    return next((i for i, s in enumerate(success_by_round) if s >= threshold), None)
+def trailing_mean(success_by_round: list[float], window: int) -> list[float]:
+    """Mean success over each round and the (window - 1) rounds before it (fewer at the start)."""
+    return [
+        float(np.mean(success_by_round[max(0, i - window + 1) : i + 1]))
+        for i in range(len(success_by_round))
+    ]
 
 
-def summarise(log: list[dict]) -> dict:
+def rounds_to(success_by_round: list[float], threshold: float, window: int = 1) -> int | None:
+    """First round (>= window - 1) whose trailing mean over `window` rounds reaches `threshold`."""
+    smoothed = trailing_mean(success_by_round, window)
+    return next((i for i, s in enumerate(smoothed) if i >= window - 1 and s >= threshold), None)
+
+
+def summarise(log: list[dict], window: int) -> dict:
     success = [entry["success_rate"] for entry in log]
     phases = ("rollout", "reward", "update", "checkpoint")
     per_phase = {p: float(np.mean([e["timings_s"][p] for e in log])) for p in phases}
     return {
         "success_by_round": success,
-        "rounds_to_80": rounds_to(success, 0.8),
-        "rounds_to_90": rounds_to(success, 0.9),
+        **{f"rounds_to_{round(100 * t)}": rounds_to(success, t, window) for t in THRESHOLDS},
+        "window_rounds": window,
+        "success_trailing_mean": trailing_mean(success, window),
         "wall_time_s": float(sum(sum(e["timings_s"].values()) for e in log)),
         "seconds_per_round_by_phase": per_phase,
         "clusters_by_round": [e["clusters"] for e in log],
         "reward_std_by_round": [e["reward_std"] for e in log],
         "groups_kept_by_round": [e["groups_kept"] for e in log],
+        # How well the reward ranks a round's failures by the sim's final progress (analysis).
+        "failure_reward_progress_spearman_by_round": [
+            e.get("failure_reward_progress_spearman") for e in log
+        ],
     }
+
+
+def initial_layouts(task: str, seed: int, count: int) -> list[int]:
+    """Env seeds of the online pool: the one-shot demonstration's layout, then new ones."""
+    demo_layout = plan_episode(0, (task,), {"clean": 1.0}, seed).env_seed
+    drawn = np.random.default_rng([seed, 0x0B]).integers(0, 2**31 - 1, count - 1)
+    return [demo_layout, *(int(s) for s in drawn)]
 
 
 def run_method(
@@ -141,8 +178,6 @@ def run_method(
 ) -> list[dict]:
     policy = PreTrainedConfig.from_pretrained(checkpoint)
     policy.pretrained_path = checkpoint
-    demo_layout = plan_episode(0, (task,), {"clean": 1.0}, cfg.seed).env_seed
-    drawn = np.random.default_rng([cfg.seed, 0x0B]).integers(0, 2**31 - 1, cfg.initial_states - 1)
     online = OnlineConfig(
         task=task,
         policy=policy,
@@ -151,8 +186,10 @@ def run_method(
         rounds=cfg.rounds,
         group_size=cfg.group_size,
         groups_per_round=cfg.groups_per_round,
-        env_seeds=[demo_layout, *(int(s) for s in drawn)],
+        env_seeds=initial_layouts(task, cfg.seed, cfg.initial_states),
         reward=reward,
+        temperature=cfg.temperature,
+        epochs=cfg.epochs,
         encoder=WorldModelConfig(path=str(encoder)),
         num_workers=cfg.num_workers,
         resume=(out / "online_config.json").is_file(),
@@ -167,6 +204,11 @@ def run_method(
 @parser.wrap()
 def main(cfg: OnlineBenchConfig) -> None:
     configure_logging()
+    unknown = sorted(set(cfg.methods) - set(METHODS))
+    if unknown:
+        raise ValueError(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
+    if cfg.window_rounds < 1:
+        raise ValueError(f"--window_rounds={cfg.window_rounds} must be >= 1")
     results: dict = {}
     began = time.perf_counter()
     for task in cfg.tasks:
@@ -174,16 +216,18 @@ def main(cfg: OnlineBenchConfig) -> None:
         checkpoint = one_shot_checkpoint(cfg, task, work)
         encoder = world_model(cfg, task, work)
         results[task] = {}
-        for name, reward in METHODS.items():
+        for name in cfg.methods:
+            reward = METHODS[name]
             log = run_method(cfg, task, checkpoint, encoder, reward, work / name)
             results[task][name] = {
-                **summarise(log),
+                **summarise(log, cfg.window_rounds),
                 "command": "python -m srpo_lerobot.bench online " + " ".join(sys.argv[1:]),
                 "device": "cpu",
             }
             print(f"{task} {name}: success by round {results[task][name]['success_by_round']}")
     write_json_atomically(cfg.output, results)
-    print(f"wrote {cfg.output} in {time.perf_counter() - began:.0f} s")
+    plot_success_by_round(results, cfg.output.with_suffix(".png"))
+    print(f"wrote {cfg.output} (+ .png) in {time.perf_counter() - began:.0f} s")
 
 
 if __name__ == "__main__":

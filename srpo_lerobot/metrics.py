@@ -23,7 +23,8 @@ JSD_BINS = 20
 SMD_STD_FLOOR = 1e-6
 
 
-def _spearman(x: np.ndarray, y: np.ndarray) -> float:
+def spearman(x: np.ndarray, y: np.ndarray) -> float:
+    """Spearman's rank correlation; NaN when either side is constant or has < 2 points."""
     if len(x) < 2 or np.ptp(x) == 0 or np.ptp(y) == 0:
         return float("nan")
     return float(spearmanr(x, y).statistic)
@@ -31,7 +32,7 @@ def _spearman(x: np.ndarray, y: np.ndarray) -> float:
 
 def temporal_correlation(curves: Sequence[np.ndarray]) -> float:
     """SC: mean Spearman correlation between frame index and progress (constant curves -> 0)."""
-    values = [_spearman(np.arange(len(c)), np.asarray(c)) for c in curves if len(c) > 1]
+    values = [spearman(np.arange(len(c)), np.asarray(c)) for c in curves if len(c) > 1]
     return float(np.mean([0.0 if np.isnan(v) else v for v in values])) if values else float("nan")
 
 
@@ -88,7 +89,7 @@ def standardised_mean_difference(x: np.ndarray, y: np.ndarray) -> float:
 
 def ground_truth_spearman(curves: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> float:
     """Mean per-episode Spearman between predicted and ground-truth progress (flat truths skipped)."""
-    values = [_spearman(np.asarray(t), np.asarray(c)) for c, t in zip(curves, truths, strict=True)]
+    values = [spearman(np.asarray(t), np.asarray(c)) for c, t in zip(curves, truths, strict=True)]
     values = [v for v in values if not np.isnan(v)]
     return float(np.mean(values)) if values else float("nan")
 

@@ -45,6 +45,7 @@ from srpo_lerobot.grpo import (
     group_advantages,
     groups_in_success_band,
 )
+from srpo_lerobot.metrics import spearman
 from srpo_lerobot.rollouts import (
     OBS_KEYS,
     Rollout,
@@ -424,6 +425,8 @@ def round_entry(rollouts: list[Rollout], rewards: np.ndarray, kept: np.ndarray) 
     success = np.array([r.success for r in rollouts])
     tasks = sorted({r.plan.task for r in rollouts})
     groups = np.array([r.plan.group for r in rollouts])
+    final_progress = np.array([r.final_progress for r in rollouts])
+    ranking = spearman(rewards[~success], final_progress[~success])
     return {
         "success_rate": float(success.mean()),
         "success_rate_by_task": {
@@ -436,7 +439,10 @@ def round_entry(rollouts: list[Rollout], rewards: np.ndarray, kept: np.ndarray) 
         "groups": len(np.unique(groups)),
         "groups_kept": len(np.unique(groups[kept])),
         "episode_length_mean": float(np.mean([r.length for r in rollouts])),
-        "final_sim_progress_mean": float(np.mean([r.final_progress for r in rollouts])),
+        "final_sim_progress_mean": float(final_progress.mean()),
+        # Does the reward rank failures the way the sim's ground-truth progress does? (analysis
+        # only; null with < 2 failures or constant rewards, e.g. binary GRPO)
+        "failure_reward_progress_spearman": None if np.isnan(ranking) else ranking,
     }
 
 

@@ -115,3 +115,25 @@ def _outcome_legend(ax: plt.Axes) -> None:
     ax.plot([], [], color=SUCCESS_COLOUR, label="success")
     ax.plot([], [], color=FAILURE_COLOUR, label="failure")
     ax.legend(fontsize=7, loc="lower right")
+
+
+def plot_success_by_round(results: dict, path: Path) -> Path:
+    """Online benchmark: each method's success rate per round (dots) and its trailing mean
+    (line), one panel per task, so a lucky round is told apart from a trend."""
+    tasks = sorted(results)
+    fig, axes = _task_axes(tasks)
+    for ax, task in zip(axes, tasks, strict=True):
+        for i, (method, run) in enumerate(sorted(results[task].items())):
+            colour = f"C{i}"
+            rounds = np.arange(len(run["success_by_round"]))
+            ax.plot(rounds, run["success_by_round"], ".", color=colour, alpha=0.35)
+            label = f"{method} ({run['window_rounds']}-round mean)"
+            ax.plot(rounds, run["success_trailing_mean"], color=colour, label=label)
+        for level in (0.8, 0.9):
+            ax.axhline(level, color="grey", lw=0.8, ls="--")
+        ax.set_title(task)
+        ax.set_xlabel("round")
+        ax.set_ylabel("success rate of the round's rollouts")
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend(fontsize=7, loc="lower right")
+    return save_figure(fig, path)

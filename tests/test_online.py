@@ -143,6 +143,8 @@ def test_unfiltered_groups_update_and_grpo_uses_binary_rewards(checkpoint, tmp_p
     )
     assert log[0]["groups_kept"] == 1 and log[0]["decisions"] > 0
     assert log[0]["clusters"] == {"put_apple": 0} and log[0]["reward_mean"] == 0.0
+    # binary rewards cannot rank failures: no correlation with the sim's progress is reported
+    assert log[0]["failure_reward_progress_spearman"] is None
 
 
 def test_bad_input_is_refused_with_a_clear_error(checkpoint, tmp_path):

@@ -118,3 +118,31 @@ def test_benchmark_counts_rounds_to_a_success_rate():
     assert rounds_to([0.2, 0.5, 0.85, 0.95], 0.9) == 3
     assert rounds_to([0.9], 0.9) == 0
     assert rounds_to([0.2, 0.5], 0.8) is None
+    # over a window, one lucky round is not enough: the trailing mean must reach the threshold
+    assert rounds_to([0.5, 1.0, 0.5, 0.9, 0.9, 0.9], 0.9, window=3) == 5
+    assert rounds_to([0.9, 0.9], 0.9, window=3) is None
+
+
+def test_benchmark_summary_and_plot_from_a_round_log(tmp_path):
+    from srpo_lerobot.bench_online import summarise
+    from srpo_lerobot.plots import plot_success_by_round
+
+    timings = {"rollout": 2.0, "reward": 0.5, "update": 1.0, "checkpoint": 0.5}
+    log = [
+        {
+            "success_rate": s,
+            "timings_s": timings,
+            "clusters": {},
+            "reward_std": 0.1,
+            "groups_kept": 1,
+        }
+        for s in (0.5, 0.9, 0.5, 0.9, 0.9)
+    ]
+    summary = summarise(log, window=2)
+    assert summary["success_trailing_mean"] == [0.5, 0.7, 0.7, 0.7, 0.9]
+    assert summary["rounds_to_90"] == 4 and summary["rounds_to_80"] == 4
+    assert summary["wall_time_s"] == 20.0
+    path = plot_success_by_round(
+        {"put_apple": {"srpo": summary, "grpo": summary}}, tmp_path / "o.png"
+    )
+    assert path.read_bytes()[:4] == b"\x89PNG"
