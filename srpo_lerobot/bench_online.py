@@ -1,6 +1,6 @@
 """srpo-bench online: online SRPO vs plain GRPO from the same one-shot policy, same seeds.
 
-    python -m srpo_lerobot.bench online --seed=0 [--tasks='[put_apple,put_pear]'] [--rounds=30]
+    python -m srpo_lerobot.bench online --seed=0 [--tasks='[put_apple,put_pear]'] [--rounds=80]
 
 Per task: (1) record one clean demonstration (srpo-record); (2) train srpo_tokens on it alone
 (srpo-train with policies/srpo_tokens_one_shot.yaml, BC: the paper's one-shot SFT); (3) record a small mixed dataset and fit the
@@ -226,7 +226,7 @@ def main(cfg: OnlineBenchConfig) -> None:
             }
             print(f"{task} {name}: success by round {results[task][name]['success_by_round']}")
     write_json_atomically(cfg.output, results)
-    plot_success_by_round(results, cfg.output.with_suffix(".png"))
+    plot_success_by_round(results, cfg.output.with_suffix(".png"), THRESHOLDS)
     print(f"wrote {cfg.output} (+ .png) in {time.perf_counter() - began:.0f} s")
 
 

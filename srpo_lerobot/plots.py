@@ -117,9 +117,9 @@ def _outcome_legend(ax: plt.Axes) -> None:
     ax.legend(fontsize=7, loc="lower right")
 
 
-def plot_success_by_round(results: dict, path: Path) -> Path:
+def plot_success_by_round(results: dict, path: Path, levels: Sequence[float]) -> Path:
     """Online benchmark: each method's success rate per round (dots) and its trailing mean
-    (line), one panel per task, so a lucky round is told apart from a trend."""
+    (line), one panel per task, so a lucky round is told apart from a trend; `levels` dashed."""
     tasks = sorted(results)
     fig, axes = _task_axes(tasks)
     for ax, task in zip(axes, tasks, strict=True):
@@ -129,7 +129,7 @@ def plot_success_by_round(results: dict, path: Path) -> Path:
             ax.plot(rounds, run["success_by_round"], ".", color=colour, alpha=0.35)
             label = f"{method} ({run['window_rounds']}-round mean)"
             ax.plot(rounds, run["success_trailing_mean"], color=colour, label=label)
-        for level in (0.8, 0.9):
+        for level in levels:
             ax.axhline(level, color="grey", lw=0.8, ls="--")
         ax.set_title(task)
         ax.set_xlabel("round")

@@ -124,7 +124,7 @@ def test_benchmark_counts_rounds_to_a_success_rate():
 
 
 def test_benchmark_summary_and_plot_from_a_round_log(tmp_path):
-    from srpo_lerobot.bench_online import summarise
+    from srpo_lerobot.bench_online import THRESHOLDS, summarise
     from srpo_lerobot.plots import plot_success_by_round
 
     timings = {"rollout": 2.0, "reward": 0.5, "update": 1.0, "checkpoint": 0.5}
@@ -143,6 +143,6 @@ def test_benchmark_summary_and_plot_from_a_round_log(tmp_path):
     assert summary["rounds_to_90"] == 4 and summary["rounds_to_80"] == 4
     assert summary["wall_time_s"] == 20.0
     path = plot_success_by_round(
-        {"put_apple": {"srpo": summary, "grpo": summary}}, tmp_path / "o.png"
+        {"put_apple": {"srpo": summary, "grpo": summary}}, tmp_path / "o.png", THRESHOLDS
     )
     assert path.read_bytes()[:4] == b"\x89PNG"
