@@ -159,10 +159,11 @@ def summarise(log: list[dict], window: int) -> dict:
         "clusters_by_round": [e["clusters"] for e in log],
         "reward_std_by_round": [e["reward_std"] for e in log],
         "groups_kept_by_round": [e["groups_kept"] for e in log],
-        # How well the reward ranks a round's failures by the sim's final progress (analysis).
-        "failure_reward_progress_spearman_by_round": [
-            e.get("failure_reward_progress_spearman") for e in log
-        ],
+        # How well the reward ranks a round's failures by the sim's final / maximum progress.
+        **{
+            f"{key}_by_round": [e.get(key) for e in log]
+            for key in ("failure_reward_progress_spearman", "failure_reward_max_progress_spearman")
+        },
     }
 
 

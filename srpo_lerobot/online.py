@@ -426,7 +426,12 @@ def round_entry(rollouts: list[Rollout], rewards: np.ndarray, kept: np.ndarray) 
     tasks = sorted({r.plan.task for r in rollouts})
     groups = np.array([r.plan.group for r in rollouts])
     final_progress = np.array([r.final_progress for r in rollouts])
-    ranking = spearman(rewards[~success], final_progress[~success])
+    max_progress = np.array([r.max_progress for r in rollouts])
+    failed = ~success
+    ranking = {
+        "failure_reward_progress_spearman": spearman(rewards[failed], final_progress[failed]),
+        "failure_reward_max_progress_spearman": spearman(rewards[failed], max_progress[failed]),
+    }
     return {
         "success_rate": float(success.mean()),
         "success_rate_by_task": {
@@ -440,9 +445,9 @@ def round_entry(rollouts: list[Rollout], rewards: np.ndarray, kept: np.ndarray) 
         "groups_kept": len(np.unique(groups[kept])),
         "episode_length_mean": float(np.mean([r.length for r in rollouts])),
         "final_sim_progress_mean": float(final_progress.mean()),
-        # Does the reward rank failures the way the sim's ground-truth progress does? (analysis
-        # only; null with < 2 failures or constant rewards, e.g. binary GRPO)
-        "failure_reward_progress_spearman": None if np.isnan(ranking) else ranking,
+        # Does the reward rank failures as the sim's ground-truth progress does, where they ended
+        # and how far they got? Analysis only; null with < 2 failures or constant rewards (GRPO).
+        **{k: None if np.isnan(v) else v for k, v in ranking.items()},
     }
 
 

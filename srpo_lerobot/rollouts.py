@@ -47,8 +47,9 @@ class Rollout:
     task_description: str
     success: bool
     length: int
-    # Ground-truth sim progress at the end (for analysis only; never used as a reward).
+    # Ground-truth sim progress at the end and the most reached (analysis only; never a reward).
     final_progress: float
+    max_progress: float
     video: np.ndarray  # (length + 1, H, W, 3) uint8: the video camera, initial frame first
     # Per decision (K of them): the env observation, tokens, their log-probs, actions executed.
     pixels: dict[str, np.ndarray]  # camera -> (K, H, W, 3) uint8
@@ -94,6 +95,7 @@ class _InProgress:
         self.observations: dict[str, list] = {k: [] for k in OBS_KEYS}
         self.tokens, self.log_probs, self.executed = [], [], []
         self.success, self.progress, self.done = False, 0.0, False
+        self.max_progress = 0.0
 
     def record_decision(self, tokens: np.ndarray, log_probs: np.ndarray) -> None:
         for c in CAMERAS:
@@ -110,6 +112,7 @@ class _InProgress:
             success=self.success,
             length=len(self.video) - 1,
             final_progress=self.progress,
+            max_progress=self.max_progress,
             video=np.stack(self.video),
             pixels={c: np.stack(v) for c, v in self.pixels.items()},
             observations={k: np.stack(v).astype(np.float32) for k, v in self.observations.items()},
@@ -163,4 +166,5 @@ def collect_rollouts(
             r.video.extend(result.frames)
             r.executed.append(result.executed)
             r.done, r.success, r.progress = result.done, result.success, result.progress
+            r.max_progress = max(r.max_progress, result.progress)
     return [r.finish() for r in running]

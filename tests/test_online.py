@@ -73,6 +73,7 @@ def test_each_rollout_keeps_its_own_video_and_gets_its_own_reward(checkpoint):
         assert r.video.shape == (r.length + 1, 32, 32, 3)
         assert r.executed.sum() == r.length == 6
         assert r.tokens.shape == (len(r.executed), 4, 8)
+        assert 0.0 <= r.final_progress <= r.max_progress <= 1.0
     # same initial state, different sampling seeds: different behaviour, different videos
     assert np.array_equal(rollouts[0].video[0], rollouts[1].video[0])
     assert not np.array_equal(rollouts[0].video, rollouts[1].video)
@@ -145,6 +146,7 @@ def test_unfiltered_groups_update_and_grpo_uses_binary_rewards(checkpoint, tmp_p
     assert log[0]["clusters"] == {"put_apple": 0} and log[0]["reward_mean"] == 0.0
     # binary rewards cannot rank failures: no correlation with the sim's progress is reported
     assert log[0]["failure_reward_progress_spearman"] is None
+    assert log[0]["failure_reward_max_progress_spearman"] is None
 
 
 def test_bad_input_is_refused_with_a_clear_error(checkpoint, tmp_path):
