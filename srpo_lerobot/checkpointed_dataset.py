@@ -28,6 +28,11 @@ from lerobot.utils.utils import SuppressProgressBars
 from srpo_lerobot.atomic_files import write_atomically
 
 logger = logging.getLogger(__name__)
+# LeRobot's streaming encoder drops a frame (with only a warning) when its 30-frame queue is full,
+# which happens whenever the encoder thread gets less CPU than the sim; the episode's video is
+# then shorter than its parquet and training fails on a missing timestamp. 0 = no bound: the
+# queue holds the episode's frames until they are encoded, none is dropped.
+UNBOUNDED_ENCODER_QUEUE = 0
 
 STATE_PATH = "meta/srpo_record.json"
 LOCK_PATH = "meta/.srpo_record.lock"
@@ -84,6 +89,7 @@ class CheckpointedDataset:
             use_videos=True,
             video_backend=VIDEO_BACKEND,
             streaming_encoding=True,
+            encoder_queue_maxsize=UNBOUNDED_ENCODER_QUEUE,
         )
         lock = lock_for_writing(root)
         state = {"recipe": recipe, "episodes": 0, "frames": 0, "files": []}
@@ -128,7 +134,11 @@ class CheckpointedDataset:
                 removed,
             )
         dataset = LeRobotDataset.resume(
-            repo_id, root=root, video_backend=VIDEO_BACKEND, streaming_encoding=True
+            repo_id,
+            root=root,
+            video_backend=VIDEO_BACKEND,
+            streaming_encoding=True,
+            encoder_queue_maxsize=UNBOUNDED_ENCODER_QUEUE,
         )
         return cls(dataset, root, repo_id, state, lock)
 
@@ -181,7 +191,11 @@ class CheckpointedDataset:
         self._pending_labels.clear()
         if reopen:
             self._dataset = LeRobotDataset.resume(
-                self.repo_id, root=self.root, video_backend=VIDEO_BACKEND, streaming_encoding=True
+                self.repo_id,
+                root=self.root,
+                video_backend=VIDEO_BACKEND,
+                streaming_encoding=True,
+                encoder_queue_maxsize=UNBOUNDED_ENCODER_QUEUE,
             )
         else:
             self._lock.close()

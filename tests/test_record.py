@@ -15,17 +15,19 @@ import draccus
 import numpy as np
 import pandas as pd
 import pytest
-from lerobot.datasets import LeRobotDataset
+from lerobot.datasets import LeRobotDataset, video_utils
 
 from sim_xarm7.experts import FAILURE_MODES, SUCCESS_MODES
 from sim_xarm7.recording import (
+    CAMERA_KEYS,
     PAPER_FAILURE_MIX,
+    dataset_features,
     plan_episode,
     resolve_tasks,
     task_mode_weights,
     validate_mix,
 )
-from sim_xarm7.tasks import TASKS
+from sim_xarm7.tasks import ENV_STATE_DIM, TASKS
 from srpo_lerobot.checkpointed_dataset import STATE_PATH, CheckpointedDataset
 from srpo_lerobot.record import (
     RecordConfig,
@@ -294,3 +296,30 @@ def test_default_mix_is_the_paper_ratio():
     assert {mode for mode, w in PAPER_FAILURE_MIX.items() if w > 0} == set(
         SUCCESS_MODES + FAILURE_MODES
     )
+
+
+def test_a_starved_video_encoder_loses_no_frame(tmp_path, monkeypatch):
+    """LeRobot's streaming encoder drops frames once its queue is full; a recorder whose encoder
+    thread falls behind the sim (busy cores) must still write every frame to the video."""
+    run = video_utils._CameraEncoderThread.run
+
+    def late_run(self):
+        time.sleep(2.0)  # the episode's 50 frames arrive before the encoder takes any
+        run(self)
+
+    monkeypatch.setattr(video_utils._CameraEncoderThread, "run", late_run)
+    length, root = 50, tmp_path / "dataset"
+    features = dataset_features(IMAGE_SIZE, ENV_STATE_DIM)
+    writer = CheckpointedDataset.create(root, "local/starved", FPS, features, {}, "xarm7")
+    rng = np.random.default_rng(0)
+    frames = {
+        key: rng.integers(0, 255, (length, *spec["shape"]), dtype=np.uint8)
+        if spec["dtype"] == "video"
+        else np.zeros((length, *spec["shape"]), dtype=spec["dtype"])
+        for key, spec in features.items()
+    }
+    writer.add_episode(frames, "put the apple on the plate", {"success": True})
+    writer.commit(reopen=False)
+    dataset = LeRobotDataset("local/starved", root=root, video_backend="pyav")
+    last = dataset[length - 1]  # decodes the video's final timestamp
+    assert all(last[key].shape == (3, IMAGE_SIZE, IMAGE_SIZE) for key in CAMERA_KEYS.values())
