@@ -5,14 +5,16 @@
 Per task: (1) record one clean demonstration (srpo-record); (2) train srpo_tokens on it alone
 (srpo-train with policies/srpo_tokens_one_shot.yaml, BC: the paper's one-shot SFT); (3) record a small mixed dataset and fit the
 embedded world model on it (labels unused) as the progress model's video encoder; (4) run
-srpo-online twice from the one-shot checkpoint, --reward=srpo and --reward=binary, with the same
-seed (same initial states, the demonstration's layout first, and the same sampling seeds).
-Every stage skips what is already on disk and srpo-online resumes, so an interrupted benchmark
-continues. The success rate of a round is that of its own G x groups sampled rollouts (before
-that round's update); rounds_to_X is the first round whose trailing mean over --window_rounds
-rounds reaches X (one round of 16 rollouts has a 95 % interval some 45 points wide, so a single
-lucky round would decide it); round 0 is the one-shot policy itself; null if none did. Writes
-bench/results/online.json and online.png (success per round and its trailing mean).
+srpo-online from the one-shot checkpoint once per method (METHODS: --reward=srpo with the paper's
+and with the batch's failure scale, --reward=binary), with the same seed (same initial states, the
+demonstration's layout first, and the same sampling seeds).
+Each method runs once per --online_seeds seed. Every stage skips what is already on disk and
+srpo-online resumes, so an interrupted benchmark continues. The success rate of a round is that of
+its own G x groups sampled rollouts (before that round's update), averaged over the online seeds;
+rounds_to_X is the first round whose trailing mean over --window_rounds rounds reaches X (one
+round of 16 rollouts has a 95 % interval some 45 points wide, so a single lucky round would decide
+it); round 0 is the one-shot policy itself; null if none did. Each seed's own figures are under
+"runs". Writes bench/results/online.json and online.png (success per round and its trailing mean).
 """
 
 import json
@@ -34,7 +36,13 @@ from srpo_lerobot.online import LOG_FILE, OnlineConfig, run_online
 from srpo_lerobot.plots import plot_success_by_round
 
 ONE_SHOT_RECIPE = Path(__file__).resolve().parents[1] / "policies" / "srpo_tokens_one_shot.yaml"
-METHODS = {"srpo": "srpo", "grpo": "binary"}  # result key -> --reward
+# result key -> (--reward, --failure_scale); srpo_batch_scale is SRPO with z's sigma taken over
+# the whole batch (trajectory_rewards), not the paper's failures-only sigma.
+METHODS = {
+    "srpo": ("srpo", "failures"),
+    "srpo_batch_scale": ("srpo", "batch"),
+    "grpo": ("binary", "failures"),
+}
 THRESHOLDS = (0.8, 0.9)
 
 
@@ -67,8 +75,13 @@ class OnlineBenchConfig:
     # starts near the paper's one-shot success (48.9 %).
     temperature: float = 0.4
     epochs: int = 2
-    # Which methods to run (e.g. one per process, side by side; a later run with both merges).
+    # Which methods to run (e.g. one per process, side by side; a later run with all merges).
     methods: list[str] = field(default_factory=lambda: list(METHODS))
+    # srpo-online seeds (rollout sampling, minibatch order) per method, all from the same one-shot
+    # policy: one run of 16 rollouts a round is too noisy to rank two methods by (on put_apple the
+    # seed-0 runs of SRPO and GRPO cross each other several times). The methods are compared on
+    # the mean success over these seeds; each seed's own curve is kept under "runs".
+    online_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     # rounds_to_X reads the trailing mean success over this many rounds.
     window_rounds: int = 5
     num_workers: int = 2
@@ -145,6 +158,36 @@ def rounds_to(success_by_round: list[float], threshold: float, window: int = 1) 
     return next((i for i, s in enumerate(smoothed) if i >= window - 1 and s >= threshold), None)
 
 
+def summarise_seeds(logs: dict[int, list[dict]], window: int) -> dict:
+    """One method over several online seeds: rounds_to_X on the mean success per round (over
+    the rounds every seed completed), plus each seed's own summary."""
+    runs = {seed: summarise(log, window) for seed, log in logs.items()}
+    rounds = min(len(run["success_by_round"]) for run in runs.values())
+    success = [
+        float(np.mean([run["success_by_round"][i] for run in runs.values()])) for i in range(rounds)
+    ]
+    phases = runs[next(iter(runs))]["seconds_per_round_by_phase"]
+    return {
+        "success_by_round": success,
+        **{f"rounds_to_{round(100 * t)}": rounds_to(success, t, window) for t in THRESHOLDS},
+        "window_rounds": window,
+        "success_trailing_mean": trailing_mean(success, window),
+        "wall_time_s": float(sum(run["wall_time_s"] for run in runs.values())),
+        "seconds_per_round_by_phase": {
+            p: float(np.mean([run["seconds_per_round_by_phase"][p] for run in runs.values()]))
+            for p in phases
+        },
+        "seeds": list(runs),
+        **{
+            f"rounds_to_{round(100 * t)}_by_seed": [
+                run[f"rounds_to_{round(100 * t)}"] for run in runs.values()
+            ]
+            for t in THRESHOLDS
+        },
+        "runs": {str(seed): run for seed, run in runs.items()},
+    }
+
+
 def summarise(log: list[dict], window: int) -> dict:
     success = [entry["success_rate"] for entry in log]
     phases = ("rollout", "reward", "update", "checkpoint")
@@ -175,20 +218,28 @@ def initial_layouts(task: str, seed: int, count: int) -> list[int]:
 
 
 def run_method(
-    cfg: OnlineBenchConfig, task: str, checkpoint: Path, encoder: Path, reward: str, out: Path
+    cfg: OnlineBenchConfig,
+    task: str,
+    checkpoint: Path,
+    encoder: Path,
+    method: str,
+    online_seed: int,
+    out: Path,
 ) -> list[dict]:
+    reward, failure_scale = METHODS[method]
     policy = PreTrainedConfig.from_pretrained(checkpoint)
     policy.pretrained_path = checkpoint
     online = OnlineConfig(
         task=task,
         policy=policy,
         output_dir=out,
-        seed=cfg.seed,
+        seed=online_seed,
         rounds=cfg.rounds,
         group_size=cfg.group_size,
         groups_per_round=cfg.groups_per_round,
         env_seeds=initial_layouts(task, cfg.seed, cfg.initial_states),
         reward=reward,
+        failure_scale=failure_scale,
         temperature=cfg.temperature,
         epochs=cfg.epochs,
         encoder=WorldModelConfig(path=str(encoder)),
@@ -208,6 +259,8 @@ def main(cfg: OnlineBenchConfig) -> None:
     unknown = sorted(set(cfg.methods) - set(METHODS))
     if unknown:
         raise ValueError(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
+    if not cfg.online_seeds:
+        raise ValueError("--online_seeds needs at least one seed, e.g. --online_seeds='[0]'")
     if cfg.window_rounds < 1:
         raise ValueError(f"--window_rounds={cfg.window_rounds} must be >= 1")
     results: dict = {}
@@ -218,14 +271,19 @@ def main(cfg: OnlineBenchConfig) -> None:
         encoder = world_model(cfg, task, work)
         results[task] = {}
         for name in cfg.methods:
-            reward = METHODS[name]
-            log = run_method(cfg, task, checkpoint, encoder, reward, work / name)
+            logs = {
+                seed: run_method(
+                    cfg, task, checkpoint, encoder, name, seed, work / f"{name}_seed{seed}"
+                )
+                for seed in cfg.online_seeds
+            }
             results[task][name] = {
-                **summarise(log, cfg.window_rounds),
+                **summarise_seeds(logs, cfg.window_rounds),
                 "command": "python -m srpo_lerobot.bench online " + " ".join(sys.argv[1:]),
                 "device": "cpu",
             }
-            print(f"{task} {name}: success by round {results[task][name]['success_by_round']}")
+            by_seed = results[task][name]["rounds_to_90_by_seed"]
+            print(f"{task} {name}: rounds to 90 % by seed {by_seed}")
     write_json_atomically(cfg.output, results)
     plot_success_by_round(results, cfg.output.with_suffix(".png"), THRESHOLDS)
     print(f"wrote {cfg.output} (+ .png) in {time.perf_counter() - began:.0f} s")

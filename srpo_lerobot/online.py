@@ -55,7 +55,7 @@ from srpo_lerobot.rollouts import (
     observation_batch,
 )
 from srpo_lerobot.sim_workers import SimPool
-from srpo_lerobot.trajectory_rewards import REWARDS, trajectory_rewards
+from srpo_lerobot.trajectory_rewards import FAILURE_SCALES, REWARDS, trajectory_rewards
 
 logger = logging.getLogger(__name__)
 
@@ -88,6 +88,10 @@ class OnlineConfig:
     # srpo: failures get alpha * sigmoid(z) from the success clusters; binary: plain GRPO.
     reward: str = "srpo"
     alpha: float = 0.8
+    # sigma of z: `failures` (the paper: the batch's failures) or `batch` (every rollout's
+    # distance, so failures that all fail alike are not spread over the sigmoid; see
+    # trajectory_rewards).
+    failure_scale: str = "failures"
     # The progress model's video encoder (world_model needs --encoder.path=CHECKPOINT).
     encoder: EncoderConfig = field(default_factory=WorldModelConfig)
     clusters: ClusterConfig = field(default_factory=ClusterConfig)
@@ -142,6 +146,10 @@ class OnlineConfig:
             )
         if self.reward not in REWARDS:
             raise ValueError(f"--reward={self.reward!r} is not one of {REWARDS}")
+        if self.failure_scale not in FAILURE_SCALES:
+            raise ValueError(
+                f"--failure_scale={self.failure_scale!r} is not one of {FAILURE_SCALES}"
+            )
         if not 0 <= self.alpha <= 1:
             raise ValueError(f"--alpha={self.alpha} must be in [0, 1]")
         if self.group_size < 2:
@@ -253,7 +261,7 @@ def score_rollouts(cfg: OnlineConfig, rollouts: list[Rollout], encoder) -> tuple
             embeddings = np.zeros((len(members), 1))
         metric = encoder.metric if encoder else "l2"
         result = trajectory_rewards(
-            embeddings, success, cfg.reward, cfg.alpha, metric, cfg.clusters
+            embeddings, success, cfg.reward, cfg.alpha, metric, cfg.clusters, cfg.failure_scale
         )
         rewards[members] = result.rewards
         clusters[task] = result.n_clusters
@@ -440,6 +448,7 @@ def round_entry(rollouts: list[Rollout], rewards: np.ndarray, kept: np.ndarray) 
         "reward_mean": float(rewards.mean()),
         "reward_std": float(rewards.std()),
         "failure_reward_mean": float(rewards[~success].mean()) if (~success).any() else None,
+        "failure_reward_std": float(rewards[~success].std()) if (~success).any() else None,
         "rollouts": len(rollouts),
         "groups": len(np.unique(groups)),
         "groups_kept": len(np.unique(groups[kept])),

@@ -93,17 +93,22 @@ class FailureScale:
     count: int
 
     @classmethod
-    def fit(cls, final_distances: np.ndarray) -> FailureScale:
+    def fit(
+        cls, final_distances: np.ndarray, spread_distances: np.ndarray | None = None
+    ) -> FailureScale:
         """Mean and std of the failures' full-video distances.
 
-        With fewer than two failures (or identical distances) the std is undefined; the mean
-        itself is used as the scale, so z = 1 - d / mean (zero distance -> z = 1).
+        `spread_distances` (e.g. every rollout's, successes included) replaces the failures' own
+        std when given, so alike failures are not stretched over the whole sigmoid. With fewer
+        than two distances (or identical ones) the std is undefined; the mean itself is used as
+        the scale, so z = 1 - d / mean (zero distance -> z = 1).
         """
         d = np.asarray(final_distances, dtype=np.float64)
         if len(d) == 0:
             raise ValueError("FailureScale.fit needs at least one failure distance")
+        spread = d if spread_distances is None else np.asarray(spread_distances, np.float64)
         mean = float(d.mean())
-        std = float(d.std()) if len(d) > 1 else 0.0
+        std = float(spread.std()) if len(spread) > 1 else 0.0
         if std <= 1e-12 * max(abs(mean), 1.0):
             std = max(abs(mean), 1e-12)
         return cls(mean=mean, std=std, count=len(d))

@@ -5,6 +5,11 @@ distance d of their video embedding to the nearest success-cluster centre of the
 (mu_f, sigma_f over those failures). The clustering, distances and the alpha * sigmoid(z) map are
 the progress model's own (`clusters`, `progress`), so online and offline SRPO score alike.
 `binary` is plain GRPO's 0/1 reward.
+
+`failure_scale` picks sigma: `failures` (the paper) always spreads a batch's failures over the
+sigmoid, even when they all fail the same way and their differences are encoder noise; `batch`
+takes the std of every rollout's distance (successes included), so failures are spread only as
+far as they differ on the scale of the success-failure gap.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from srpo_lerobot.clusters import ClusterConfig, fit_success_clusters
 from srpo_lerobot.progress import FailureScale, distances, failure_progress
 
 REWARDS = ("srpo", "binary")
+FAILURE_SCALES = ("failures", "batch")
 
 
 @dataclass
@@ -37,6 +43,7 @@ def trajectory_rewards(
     alpha: float = 0.8,
     metric: str = "l2",
     clusters: ClusterConfig | None = None,
+    failure_scale: str = "failures",
 ) -> TrajectoryRewards:
     """Rewards of one task's rollouts from their video embeddings (N, D) and success flags (N,).
 
@@ -44,6 +51,10 @@ def trajectory_rewards(
     """
     if reward not in REWARDS:
         raise ValueError(f"Unknown reward {reward!r}; choose one of {REWARDS}.")
+    if failure_scale not in FAILURE_SCALES:
+        raise ValueError(
+            f"Unknown failure_scale {failure_scale!r}; choose one of {FAILURE_SCALES}."
+        )
     success = np.asarray(success, dtype=bool)
     embeddings = np.asarray(embeddings, dtype=np.float64)
     if embeddings.ndim != 2 or len(embeddings) != len(success):
@@ -58,6 +69,8 @@ def trajectory_rewards(
     found = fit_success_clusters(embeddings[success], metric, clusters)
     if success.all():
         return TrajectoryRewards(rewards, found.n_clusters, cluster_summary=found.summary())
-    to_success = distances(embeddings[~success], found.centres, metric)
-    rewards[~success] = failure_progress(to_success, FailureScale.fit(to_success), alpha)
+    to_success = distances(embeddings, found.centres, metric)
+    spread = to_success if failure_scale == "batch" else None
+    scale = FailureScale.fit(to_success[~success], spread)
+    rewards[~success] = failure_progress(to_success[~success], scale, alpha)
     return TrajectoryRewards(rewards, found.n_clusters, cluster_summary=found.summary())

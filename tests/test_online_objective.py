@@ -45,6 +45,29 @@ def test_srpo_rewards_are_the_progress_models_alpha_sigmoid():
     np.testing.assert_allclose(r[~success], failure_progress(d, FailureScale.fit(d), 0.5))
 
 
+def test_batch_failure_scale_keeps_alike_failures_together_and_their_order():
+    """Failures that all fail alike (tiny differences next to the success gap): the paper's sigma
+    stretches them over the sigmoid; the batch sigma leaves them near alpha / 2, same order."""
+    rng = np.random.default_rng(2)
+    successes = rng.normal(0, 0.05, (4, 4))
+    failures = 10.0 + rng.normal(0, 0.05, (6, 4))
+    embeddings = np.concatenate([successes, failures])
+    success = np.array([True] * 4 + [False] * 6)
+    paper = trajectory_rewards(embeddings, success, "srpo").rewards[~success]
+    batch = trajectory_rewards(embeddings, success, "srpo", failure_scale="batch").rewards
+    assert np.all(batch[success] == 1.0)
+    batch = batch[~success]
+    np.testing.assert_array_equal(np.argsort(paper), np.argsort(batch))
+    assert paper.std() > 0.15 and batch.std() < 0.02
+    np.testing.assert_allclose(batch.mean(), 0.4, atol=0.01)
+    # Failures that do differ on that scale keep most of their spread.
+    embeddings, success = one_group()
+    spread = trajectory_rewards(embeddings, success, "srpo", failure_scale="batch").rewards
+    assert spread[6] - spread[7] > 0.3
+    with pytest.raises(ValueError, match="Unknown failure_scale"):
+        trajectory_rewards(embeddings, success, "srpo", failure_scale="successes")
+
+
 def test_binary_reward_and_no_success_stay_zero_one():
     embeddings, success = one_group()
     np.testing.assert_array_equal(
@@ -124,7 +147,7 @@ def test_benchmark_counts_rounds_to_a_success_rate():
 
 
 def test_benchmark_summary_and_plot_from_a_round_log(tmp_path):
-    from srpo_lerobot.bench_online import THRESHOLDS, summarise
+    from srpo_lerobot.bench_online import THRESHOLDS, summarise, summarise_seeds
     from srpo_lerobot.plots import plot_success_by_round
 
     timings = {"rollout": 2.0, "reward": 0.5, "update": 1.0, "checkpoint": 0.5}
@@ -142,7 +165,16 @@ def test_benchmark_summary_and_plot_from_a_round_log(tmp_path):
     assert summary["success_trailing_mean"] == [0.5, 0.7, 0.7, 0.7, 0.9]
     assert summary["rounds_to_90"] == 4 and summary["rounds_to_80"] == 4
     assert summary["wall_time_s"] == 20.0
+    # Two online seeds: the methods are ranked on the mean success per round over the seeds.
+    late_success = (0.5, 0.5, 0.7, 0.9, 1.0)
+    late = [dict(e, success_rate=s) for e, s in zip(log, late_success, strict=True)]
+    both = summarise_seeds({0: log, 3: late}, window=2)
+    assert both["success_by_round"] == [0.5, 0.7, 0.6, 0.9, 0.95]
+    assert both["rounds_to_90"] == 4 and both["rounds_to_80"] == 4
+    assert both["rounds_to_90_by_seed"] == [4, 4] and both["rounds_to_80_by_seed"] == [4, 3]
+    assert both["seeds"] == [0, 3] and both["wall_time_s"] == 40.0
+    assert both["runs"]["3"]["success_by_round"] == [0.5, 0.5, 0.7, 0.9, 1.0]
     path = plot_success_by_round(
-        {"put_apple": {"srpo": summary, "grpo": summary}}, tmp_path / "o.png", THRESHOLDS
+        {"put_apple": {"srpo": summary, "grpo": both}}, tmp_path / "o.png", THRESHOLDS
     )
     assert path.read_bytes()[:4] == b"\x89PNG"
