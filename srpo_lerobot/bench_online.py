@@ -6,7 +6,7 @@ Per task: (1) record one clean demonstration (srpo-record); (2) train srpo_token
 (srpo-train with policies/srpo_tokens_one_shot.yaml, BC: the paper's one-shot SFT); (3) record a small mixed dataset and fit the
 embedded world model on it (labels unused) as the progress model's video encoder; (4) run
 srpo-online from the one-shot checkpoint once per method (METHODS: --reward=srpo with the paper's
-and with the batch's failure scale, --reward=binary), with the same seed (same initial states, the
+and with the batch's failure scale, --reward=binary), with the same seeds (same initial states, the
 demonstration's layout first, and the same sampling seeds).
 Each method runs once per --online_seeds seed. Every stage skips what is already on disk and
 srpo-online resumes, so an interrupted benchmark continues. The success rate of a round is that of
