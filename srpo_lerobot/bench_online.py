@@ -44,6 +44,7 @@ METHODS = {
     "grpo": ("binary", "failures"),
 }
 THRESHOLDS = (0.8, 0.9)
+PHASES = ("rollout", "reward", "update", "checkpoint")  # srpo-online's timings per round
 
 
 @dataclass
@@ -166,7 +167,6 @@ def summarise_seeds(logs: dict[int, list[dict]], window: int) -> dict:
     success = [
         float(np.mean([run["success_by_round"][i] for run in runs.values()])) for i in range(rounds)
     ]
-    phases = runs[next(iter(runs))]["seconds_per_round_by_phase"]
     return {
         "success_by_round": success,
         **{f"rounds_to_{round(100 * t)}": rounds_to(success, t, window) for t in THRESHOLDS},
@@ -175,7 +175,7 @@ def summarise_seeds(logs: dict[int, list[dict]], window: int) -> dict:
         "wall_time_s": float(sum(run["wall_time_s"] for run in runs.values())),
         "seconds_per_round_by_phase": {
             p: float(np.mean([run["seconds_per_round_by_phase"][p] for run in runs.values()]))
-            for p in phases
+            for p in PHASES
         },
         "seeds": list(runs),
         **{
@@ -190,8 +190,7 @@ def summarise_seeds(logs: dict[int, list[dict]], window: int) -> dict:
 
 def summarise(log: list[dict], window: int) -> dict:
     success = [entry["success_rate"] for entry in log]
-    phases = ("rollout", "reward", "update", "checkpoint")
-    per_phase = {p: float(np.mean([e["timings_s"][p] for e in log])) for p in phases}
+    per_phase = {p: float(np.mean([e["timings_s"][p] for e in log])) for p in PHASES}
     return {
         "success_by_round": success,
         **{f"rounds_to_{round(100 * t)}": rounds_to(success, t, window) for t in THRESHOLDS},
