@@ -258,8 +258,10 @@ def main(cfg: OnlineBenchConfig) -> None:
     unknown = sorted(set(cfg.methods) - set(METHODS))
     if unknown:
         raise ValueError(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
-    if not cfg.online_seeds:
-        raise ValueError("--online_seeds needs at least one seed, e.g. --online_seeds='[0]'")
+    if not cfg.online_seeds or len(set(cfg.online_seeds)) != len(cfg.online_seeds):
+        raise ValueError(
+            f"--online_seeds={cfg.online_seeds} needs one or more distinct seeds, e.g. '[0,1,2]'"
+        )
     if cfg.window_rounds < 1:
         raise ValueError(f"--window_rounds={cfg.window_rounds} must be >= 1")
     results: dict = {}

@@ -38,6 +38,12 @@ STATE_PATH = "meta/srpo_record.json"
 LOCK_PATH = "meta/.srpo_record.lock"
 COMMITTED_DIRS = ("data", "videos", "meta/episodes")
 VIDEO_BACKEND = "pyav"  # torchcodec cannot load on these machines
+# How every create / resume of the dataset writes videos: streamed, with no frame dropped.
+WRITE_OPTIONS = {
+    "video_backend": VIDEO_BACKEND,
+    "streaming_encoding": True,
+    "encoder_queue_maxsize": UNBOUNDED_ENCODER_QUEUE,
+}
 
 
 def lock_for_writing(root: Path) -> IO:
@@ -87,9 +93,7 @@ class CheckpointedDataset:
             root=root,
             robot_type=robot_type,
             use_videos=True,
-            video_backend=VIDEO_BACKEND,
-            streaming_encoding=True,
-            encoder_queue_maxsize=UNBOUNDED_ENCODER_QUEUE,
+            **WRITE_OPTIONS,
         )
         lock = lock_for_writing(root)
         state = {"recipe": recipe, "episodes": 0, "frames": 0, "files": []}
@@ -133,13 +137,7 @@ class CheckpointedDataset:
                 state["episodes"],
                 removed,
             )
-        dataset = LeRobotDataset.resume(
-            repo_id,
-            root=root,
-            video_backend=VIDEO_BACKEND,
-            streaming_encoding=True,
-            encoder_queue_maxsize=UNBOUNDED_ENCODER_QUEUE,
-        )
+        dataset = LeRobotDataset.resume(repo_id, root=root, **WRITE_OPTIONS)
         return cls(dataset, root, repo_id, state, lock)
 
     @property
@@ -190,13 +188,7 @@ class CheckpointedDataset:
         self._write_state()
         self._pending_labels.clear()
         if reopen:
-            self._dataset = LeRobotDataset.resume(
-                self.repo_id,
-                root=self.root,
-                video_backend=VIDEO_BACKEND,
-                streaming_encoding=True,
-                encoder_queue_maxsize=UNBOUNDED_ENCODER_QUEUE,
-            )
+            self._dataset = LeRobotDataset.resume(self.repo_id, root=self.root, **WRITE_OPTIONS)
         else:
             self._lock.close()
 

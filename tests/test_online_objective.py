@@ -178,3 +178,18 @@ def test_benchmark_summary_and_plot_from_a_round_log(tmp_path):
         {"put_apple": {"srpo": summary, "grpo": both}}, tmp_path / "o.png", THRESHOLDS
     )
     assert path.read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize(
+    "flag, message",
+    [("--online_seeds=[0,0]", "distinct seeds"), ("--methods=[ppo]", "unknown")],
+)
+def test_benchmark_refuses_bad_methods_and_seeds_before_running(
+    monkeypatch, tmp_path, flag, message
+):
+    from srpo_lerobot import bench_online
+
+    monkeypatch.setattr("sys.argv", ["bench_online", flag, f"--work_dir={tmp_path}"])
+    with pytest.raises(ValueError, match=message):
+        bench_online.main()
+    assert not any(tmp_path.iterdir())  # nothing recorded or trained
