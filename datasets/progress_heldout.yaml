@@ -1,10 +1,12 @@
-# Held-out data for the Progress Reward Benchmark (srpo-bench progress): every task round-robin,
-# the paper's failure mix (~7:3 successes:failures; the benchmark subsamples each task to 7:3).
+# Held-out data for the Progress Reward Benchmark (srpo-bench progress): fold_towel, put_apple and
+# put_pear round-robin (pinned: `all` grew select_card, whose card names make tasks of 1-5
+# episodes, and wipe_board), the paper's failure mix (~7:3 successes:failures; the benchmark
+# subsamples each task to 7:3).
 # Recorded for bench/results/progress.json with the sim at commit b6a5f7f:
 #   python -m srpo_lerobot.record --config_path=datasets/progress_heldout.yaml \
 #     --dataset.root=datasets/progress_heldout --num_workers=1
 #   python -m srpo_lerobot.bench progress --dataset.root=datasets/progress_heldout --seed=0
-task: all
+task: fold_towel,put_apple,put_pear
 num_episodes: 100
 image_size: 96
 fps: 10

@@ -55,9 +55,7 @@ class SimXArm7EnvConfig(EnvConfig):
     )
 
     def __post_init__(self):
-        self.tasks = tuple(
-            name for part in self.task.split(",") for name in resolve_tasks(part.strip())
-        )
+        self.tasks = resolve_tasks(self.task)
         image = PolicyFeature(type=FeatureType.VISUAL, shape=(self.image_size, self.image_size, 3))
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(8,)),

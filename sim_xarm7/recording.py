@@ -50,14 +50,22 @@ FRAME_FEATURES: tuple[str, ...] = (
 
 
 def resolve_tasks(task: str) -> tuple[str, ...]:
-    """`put_apple` -> ("put_apple",); `all` -> every registered task, in sorted order."""
-    if task == ALL_TASKS:
-        return tuple(sorted(TASKS))
-    if task not in TASKS:
-        raise ValueError(
-            f"unknown task {task!r}; valid tasks: {', '.join(sorted(TASKS))}, or 'all'"
-        )
-    return (task,)
+    """`put_apple` -> ("put_apple",); `put_apple,put_pear` -> both, in that order; `all` -> every
+    registered task, in sorted order (so a recipe can pin a task set that new tasks do not change)."""
+    names: list[str] = []
+    for part in (p.strip() for p in task.split(",")):
+        if part == ALL_TASKS:
+            names += sorted(TASKS)
+        elif part in TASKS:
+            names.append(part)
+        else:
+            raise ValueError(
+                f"unknown task {part!r}; valid tasks: {', '.join(sorted(TASKS))}, or 'all' "
+                "(several: comma-separated)"
+            )
+    if len(set(names)) != len(names):
+        raise ValueError(f"task list {task!r} names a task twice")
+    return tuple(names)
 
 
 def validate_mix(mix: dict[str, float]) -> dict[str, float]:

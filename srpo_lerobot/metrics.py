@@ -9,7 +9,9 @@ Choices the paper leaves open, fixed here:
 - JSD: Jensen-Shannon divergence (natural log, max ln 2) between histograms of all per-step
   progress values of successes and of failures, `JSD_BINS` equal bins on [0, 1].
 - SMD: (mean_s - mean_f) / pooled std of final progress (pooled std floored at `SMD_STD_FLOOR`,
-  since successes all end at exactly 1).
+  since successes all end at exactly 1). NaN unless each side has two episodes: successes have no
+  spread by construction, so one failure leaves the pooled std unestimated (it read as 0 and gave
+  SMD ~1e6, which swamped the average over tasks).
 """
 
 from __future__ import annotations
@@ -76,13 +78,12 @@ def jensen_shannon(x: np.ndarray, y: np.ndarray, bins: int = JSD_BINS) -> float:
 
 
 def standardised_mean_difference(x: np.ndarray, y: np.ndarray) -> float:
-    """SMD: (mean_x - mean_y) / pooled std (ddof 1 per group)."""
+    """SMD: (mean_x - mean_y) / pooled std (ddof 1 per group); NaN with fewer than 2 per group."""
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
     n, m = len(x), len(y)
-    if n == 0 or m == 0 or n + m < 3:
+    if n < 2 or m < 2:
         return float("nan")
-    var_x = x.var(ddof=1) if n > 1 else 0.0
-    var_y = y.var(ddof=1) if m > 1 else 0.0
+    var_x, var_y = x.var(ddof=1), y.var(ddof=1)
     pooled = np.sqrt(((n - 1) * var_x + (m - 1) * var_y) / (n + m - 2))
     return float((x.mean() - y.mean()) / max(pooled, SMD_STD_FLOOR))
 

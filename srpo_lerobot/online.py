@@ -172,7 +172,7 @@ class OnlineConfig:
                 "need 0 <= --min_group_success <= --max_group_success <= 1, got "
                 f"{self.min_group_success} and {self.max_group_success}"
             )
-        return tuple(t for part in self.task.split(",") for t in resolve_tasks(part.strip()))
+        return resolve_tasks(self.task)
 
     def recipe(self) -> dict:
         """Everything that decides the results, to check a resumed run against."""

@@ -61,7 +61,8 @@ class RecordDatasetConfig:
 class RecordConfig:
     """What to record. task, mix, seed, image_size and fps define the dataset's content."""
 
-    # A task name (put_apple, put_pear, select_card, wipe_board, fold_towel) or `all` (round-robin).
+    # A task name (put_apple, put_pear, select_card, wipe_board, fold_towel), several comma-separated
+    # (round-robin in that order), or `all` (every task, round-robin).
     task: str = "put_apple"
     # Total episodes in the dataset (with --resume: record until it has this many).
     num_episodes: int = 50

@@ -183,12 +183,15 @@ def test_separation_metrics():
     x, y = np.array([1.0, 2.0, 3.0]), np.array([0.0, 1.0])
     pooled = np.sqrt((2 * 1.0 + 1 * 0.5) / 3)
     assert standardised_mean_difference(x, y) == pytest.approx((2.0 - 0.5) / pooled)
+    # Successes all end at 1: with a single failure nothing estimates the spread (was ~1e6).
+    assert np.isnan(standardised_mean_difference(np.ones(5), np.array([0.3])))
+    assert standardised_mean_difference(np.ones(5), np.array([0.3, 0.5])) > 0
 
 
 def test_task_metrics_and_average_skip_missing_values():
     s = [np.linspace(0, 1, 8), np.linspace(0, 1, 6)]
-    f = [np.linspace(0, 0.3, 7)]
-    m = task_metrics(s, f, success_truths=s, failure_truths=[np.zeros(7)])
+    f = [np.linspace(0, 0.3, 7), np.linspace(0, 0.5, 5)]
+    m = task_metrics(s, f, success_truths=s, failure_truths=[np.zeros(7), np.zeros(5)])
     assert m["SC"] == pytest.approx(1) and m["Mono"] == 1 and m["SMD"] > 0
     assert np.isnan(m["GT_spearman_failure"])  # flat truth: no ranking to compare with
     avg = average_metrics({"a": {"SC": 1.0}, "b": {"SC": float("nan")}, "c": {"SC": 0.5}})

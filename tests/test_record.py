@@ -158,6 +158,22 @@ def test_cli_error_names_the_valid_tasks(tmp_path, monkeypatch):
     assert "unknown task 'nope'" in str(error.value) and "put_apple" in str(error.value)
 
 
+def test_a_task_list_pins_the_round_robin_order():
+    # A recipe naming its tasks keeps its episodes when a new task is registered (`all` would not).
+    tasks = resolve_tasks("put_pear, fold_towel")
+    assert tasks == ("put_pear", "fold_towel")
+    assert [plan_episode(i, tasks, PAPER_FAILURE_MIX, SEED).task for i in range(3)] == [
+        "put_pear",
+        "fold_towel",
+        "put_pear",
+    ]
+    assert resolve_tasks("all") == tuple(sorted(TASKS))
+    with pytest.raises(ValueError, match="names a task twice"):
+        resolve_tasks("put_pear,put_pear")
+    with pytest.raises(ValueError, match="unknown task 'put_banana'"):
+        resolve_tasks("put_pear,put_banana")
+
+
 def test_existing_root_is_never_overwritten(tmp_path):
     root = tmp_path / "mine"
     root.mkdir()
