@@ -24,10 +24,11 @@ import draccus
 import mujoco
 import numpy as np
 
-from sim_xarm7.bench import measure_speed, write_json_atomic
+from sim_xarm7.bench import measure_speed
 from sim_xarm7.env import XArm7Env
 from sim_xarm7.experts import MODES, make_expert
 from sim_xarm7.tasks import TASKS
+from srpo_lerobot.atomic_files import write_json_atomically
 from srpo_lerobot.record import RecordConfig, RecordDatasetConfig, record
 
 RECORD_GOAL_REALTIME_FACTOR = 3.0  # issue 3: recording at least 3x real time with both cameras
@@ -160,7 +161,7 @@ def main(cfg: BenchSimConfig) -> None:
         "expert_success": experts,
         "bench_wall_s": time.perf_counter() - start,
     }
-    write_json_atomic(cfg.output, result)
+    write_json_atomically(cfg.output, result)
     print(f"wrote {cfg.output}: record_realtime_factor={result['record_realtime_factor']:.2f}")
 
 

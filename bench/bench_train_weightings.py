@@ -27,7 +27,7 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.policies import PreTrainedPolicy, get_policy_class, make_pre_post_processors
 from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
 
-from sim_xarm7.bench import write_json_atomic
+from srpo_lerobot.atomic_files import write_json_atomically
 from srpo_lerobot.per_sample_loss import PerSampleLossModel
 from srpo_lerobot.train import use_policy_frames_reader
 from srpo_lerobot.weighting import (
@@ -145,7 +145,7 @@ def main(cfg: BenchTrainConfig) -> None:
         }
         print(weighting, results[weighting], flush=True)
         # Written after every weighting, so an interrupted benchmark keeps what it measured.
-        write_json_atomic(
+        write_json_atomically(
             cfg.output,
             {
                 "command": shlex.join(sys.argv),

@@ -7,7 +7,6 @@ JSON: `python -m sim_xarm7.bench --task put_apple --image_size 96 --steps 100 --
 import json
 import os
 import platform
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ import numpy as np
 from sim_xarm7.env import XArm7Env
 from sim_xarm7.experts import make_expert
 from sim_xarm7.model import CAMERAS
+from srpo_lerobot.atomic_files import write_json_atomically
 
 
 @dataclass
@@ -91,13 +91,6 @@ def measure_speed(
     }
 
 
-def write_json_atomic(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, suffix=".tmp", delete=False) as tmp:
-        json.dump(payload, tmp, indent=2)
-    os.replace(tmp.name, path)
-
-
 @draccus.wrap()
 def main(cfg: SimBenchConfig) -> None:
     result = measure_speed(cfg.task, cfg.image_size, cfg.fps, cfg.steps, cfg.seed)
@@ -106,7 +99,7 @@ def main(cfg: SimBenchConfig) -> None:
         f" --steps {cfg.steps} --seed {cfg.seed}"
     )
     if cfg.output is not None:
-        write_json_atomic(cfg.output, result)
+        write_json_atomically(cfg.output, result)
     print(json.dumps(result, indent=2))
 
 

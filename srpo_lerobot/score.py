@@ -296,31 +296,23 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
     for r in records:
         r["delta"] = progress_delta(r["progress"], cfg.advantage.horizon)
         moments.update(r["delta"])
-    columns = {
-        name: []
-        for name in (
-            "index",
-            "episode_index",
-            "frame_index",
-            "progress",
-            "delta",
-            "advantage",
-            "centre_distance",
-            "centre_cluster",
-        )
-    }
+    columns: dict[str, list[np.ndarray]] = {}
     episodes = []
     row = 0
     for r in sorted(records, key=lambda r: r["episode_index"]):
         n = len(r["index"])
-        columns["index"].append(r["index"])
-        columns["episode_index"].append(np.full(n, r["episode_index"], dtype=np.int64))
-        columns["frame_index"].append(r["frame_index"])
-        columns["progress"].append(r["progress"])
-        columns["delta"].append(r["delta"])
-        columns["advantage"].append(standardise(r["delta"], moments))
-        columns["centre_distance"].append(r["centre_distance"])
-        columns["centre_cluster"].append(r["centre_cluster"])
+        rows = {
+            "index": r["index"],
+            "episode_index": np.full(n, r["episode_index"], dtype=np.int64),
+            "frame_index": r["frame_index"],
+            "progress": r["progress"],
+            "delta": r["delta"],
+            "advantage": standardise(r["delta"], moments),
+            "centre_distance": r["centre_distance"],
+            "centre_cluster": r["centre_cluster"],
+        }
+        for name, values in rows.items():
+            columns.setdefault(name, []).append(values)
         episodes.append(
             {
                 "episode_index": int(r["episode_index"]),

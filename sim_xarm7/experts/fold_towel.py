@@ -109,12 +109,11 @@ class FoldTowelExpert(PickPlaceExpert):
             for a in angles
         ]
 
-    def _plan(self, mode: str, target: PickTarget, place: Point) -> list[Segment]:
+    def _after_grasp(
+        self, mode: str, target: PickTarget, place: Point | None, speed: float
+    ) -> list[Segment]:
         cfg = self.cfg
-        if mode == "stall":
-            return self._stall_plan(target)
-        speed = cfg.timeout_slowdown if mode == "timeout" else 1.0
-        plan = self._grasp_phase(mode, target)
+        plan: list[Segment] = []
         arc = self._arc(target, place)
         drop_at = round(cfg.drop_fraction * len(arc)) if mode == "drop" else len(arc)
         for k, point in enumerate(arc):

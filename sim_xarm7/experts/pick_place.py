@@ -146,16 +146,24 @@ class PickPlaceExpert:
         return plan
 
     def _plan(self, mode: str, target: PickTarget, place: Point | None) -> list[Segment]:
-        cfg = self.cfg
+        """Every task grasps alike (misses, regrasps, a stall before closing); what the object
+        does once grasped is the task's own `_after_grasp`."""
         if mode == "stall":
             return self._stall_plan(target)
-        speed = cfg.timeout_slowdown if mode == "timeout" else 1.0
-        plan = self._grasp_phase(mode, target)
+        speed = self.cfg.timeout_slowdown if mode == "timeout" else 1.0
+        return self._grasp_phase(mode, target) + self._after_grasp(mode, target, place, speed)
+
+    def _after_grasp(
+        self, mode: str, target: PickTarget, place: Point | None, speed: float
+    ) -> list[Segment]:
+        """Pick and place: lift, carry (dropping it part-way in `drop`), lower, release, retreat;
+        `speed` < 1 slows the moves of a `timeout` episode."""
+        cfg = self.cfg
         carried = shifted(target.grasp, height=None, z=cfg.carry_height)
         if place is None:
-            return plan + self._present_plan(mode, target, carried, speed)
+            return self._present_plan(mode, target, carried, speed)
         goal = shifted(place, height=None, z=cfg.carry_height)
-        plan.append(Segment(carried, 1.0, speed=cfg.slow_speed * 2 * speed, name="lift"))
+        plan = [Segment(carried, 1.0, speed=cfg.slow_speed * 2 * speed, name="lift")]
         if mode == "pause":
             plan.append(self._pause(1.0))
         if mode == "timeout":

@@ -89,17 +89,15 @@ class WipeBoardExpert(PickPlaceExpert):
             lane_points.append((np.append(a, z), np.append(b, z)))
         return lane_points
 
-    def _plan(self, mode: str, target: PickTarget, place: Point | None) -> list[Segment]:
+    def _after_grasp(
+        self, mode: str, target: PickTarget, place: Point | None, speed: float
+    ) -> list[Segment]:
         cfg = self.cfg
-        if mode == "stall":
-            return self._stall_plan(target)
-        speed = cfg.timeout_slowdown if mode == "timeout" else 1.0
-        plan = self._grasp_phase(mode, target)
         lanes = self._lanes()
         first = lanes[0][0]
         lifted = shifted(target.grasp, height=None, z=cfg.carry_height)
         above_board = first + np.array([0.0, 0.0, cfg.carry_height - first[2]])
-        plan.append(Segment(lifted, 1.0, speed=cfg.slow_speed * 2 * speed, name="lift"))
+        plan = [Segment(lifted, 1.0, speed=cfg.slow_speed * 2 * speed, name="lift")]
         if mode == "timeout":
             return [
                 *plan,
