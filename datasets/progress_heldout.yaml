@@ -2,7 +2,8 @@
 # put_pear round-robin (pinned: `all` grew select_card, whose card names make tasks of 1-5
 # episodes, and wipe_board), the paper's failure mix (~7:3 successes:failures; the benchmark
 # subsamples each task to 7:3).
-# Recorded for bench/results/progress.json with the sim at commit b6a5f7f:
+# Recorded for bench/results/progress.json at commit 3bd4ef3 (same episodes per task as the
+# first recording at b6a5f7f, when `all` meant these three tasks):
 #   python -m srpo_lerobot.record --config_path=datasets/progress_heldout.yaml \
 #     --dataset.root=datasets/progress_heldout --num_workers=1
 #   python -m srpo_lerobot.bench progress --dataset.root=datasets/progress_heldout --seed=0

@@ -301,7 +301,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
     row = 0
     for r in sorted(records, key=lambda r: r["episode_index"]):
         n = len(r["index"])
-        rows = {
+        episode_columns = {
             "index": r["index"],
             "episode_index": np.full(n, r["episode_index"], dtype=np.int64),
             "frame_index": r["frame_index"],
@@ -311,7 +311,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
             "centre_distance": r["centre_distance"],
             "centre_cluster": r["centre_cluster"],
         }
-        for name, values in rows.items():
+        for name, values in episode_columns.items():
             columns.setdefault(name, []).append(values)
         episodes.append(
             {
