@@ -15,6 +15,10 @@ import fcntl
 import json
 import logging
 import shutil
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
@@ -38,6 +42,30 @@ STATE_PATH = "meta/srpo_record.json"
 LOCK_PATH = "meta/.srpo_record.lock"
 COMMITTED_DIRS = ("data", "videos", "meta/episodes")
 VIDEO_BACKEND = "pyav"  # torchcodec cannot load on these machines
+INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def interrupts_deferred() -> Iterator[None]:
+    """Hold Ctrl-C / SIGTERM until the block ends, then deliver it to the previous handler.
+
+    LeRobot's `save_episode` pops the episode buffer's size first; interrupted after that, the
+    buffer can be neither saved nor cleared and the commit that should keep the run's episodes
+    fails. Signal handlers can only be set from the main thread; elsewhere nothing is deferred."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+    previous = {sig: signal.signal(sig, lambda sig, _: received.append(sig)) for sig in INTERRUPTS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if received:
+            signal.raise_signal(received[0])
+
+
 # How every create / resume of the dataset writes videos: streamed, with no frame dropped.
 WRITE_OPTIONS = {
     "video_backend": VIDEO_BACKEND,
@@ -157,9 +185,10 @@ class CheckpointedDataset:
             self._dataset.add_frame(
                 {key: values[t] for key, values in frames.items()} | {"task": task}
             )
-        with SuppressProgressBars():  # `datasets` prints a progress bar per saved episode
-            self._dataset.save_episode()
-        self._pending_labels[self.num_episodes] = labels
+        with interrupts_deferred():
+            with SuppressProgressBars():  # `datasets` prints a progress bar per saved episode
+                self._dataset.save_episode()
+            self._pending_labels[self.num_episodes] = labels
 
     def commit(self, reopen: bool = True) -> None:
         """Make every saved episode durable and readable; `reopen=False` ends the recording.

@@ -15,7 +15,7 @@ import draccus
 import numpy as np
 import pandas as pd
 import pytest
-from lerobot.datasets import LeRobotDataset, video_utils
+from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata, video_utils
 
 from sim_xarm7.experts import FAILURE_MODES, SUCCESS_MODES
 from sim_xarm7.recording import (
@@ -312,6 +312,26 @@ def test_default_mix_is_the_paper_ratio():
     assert {mode for mode, w in PAPER_FAILURE_MIX.items() if w > 0} == set(
         SUCCESS_MODES + FAILURE_MODES
     )
+
+
+def test_sigterm_while_an_episode_is_saved_keeps_that_episode(tmp_path, monkeypatch):
+    """`kill PID` lands inside LeRobot's save_episode (after it has consumed the episode buffer's
+    size): the save completes, the interruption follows, and the episode is committed."""
+    root = tmp_path / "dataset"
+    save_episode_tasks = LeRobotDatasetMetadata.save_episode_tasks
+
+    def save_episode_tasks_then_sigterm(self, *args, **kwargs):
+        os.kill(os.getpid(), signal.SIGTERM)
+        return save_episode_tasks(self, *args, **kwargs)
+
+    monkeypatch.setattr(
+        LeRobotDatasetMetadata, "save_episode_tasks", save_episode_tasks_then_sigterm
+    )
+    with pytest.raises(KeyboardInterrupt, match="signal 15"):
+        record(config(root, num_episodes=3, mix={"clean": 1.0}, commit_every=10))
+    monkeypatch.undo()
+    assert json.loads((root / STATE_PATH).read_text())["episodes"] == 1
+    assert LeRobotDataset("local/sim_xarm7", root=root, video_backend="pyav").num_episodes == 1
 
 
 def test_a_starved_video_encoder_loses_no_frame(tmp_path, monkeypatch):

@@ -6,6 +6,7 @@ import logging
 import shutil
 import sys
 
+import draccus
 import numpy as np
 import pandas as pd
 import pytest
@@ -258,3 +259,19 @@ def test_aggregation_option_changes_the_prefix_embeddings(root, tmp_path):
         if episode["success"]:
             curve = result.table["progress"][slice(*episode["rows"])]
             assert (np.diff(curve) >= -1e-9).all() and curve[-1] == pytest.approx(1.0)
+
+
+def test_encoder_flags_without_a_type_mean_the_world_model(tmp_path):
+    """`srpo-score --encoder.path=CKPT` (no --encoder.type) configures the embedded default."""
+    cfg = draccus.parse(
+        ScoreConfig,
+        args=[
+            f"--dataset.root={tmp_path}",
+            "--encoder.path=ckpt",
+            "--encoder.aggregation=extremes",
+        ],
+    )
+    assert isinstance(cfg.encoder, WorldModelConfig)
+    assert (cfg.encoder.path, cfg.encoder.aggregation) == ("ckpt", "extremes")
+    cfg = draccus.parse(ScoreConfig, args=[f"--dataset.root={tmp_path}", "--encoder.type=pixel"])
+    assert isinstance(cfg.encoder, PixelEncoderConfig)

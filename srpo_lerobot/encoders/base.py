@@ -38,6 +38,12 @@ class EncoderConfig(draccus.ChoiceRegistry, abc.ABC):
     def type(self) -> str:
         return self.get_choice_name(self.__class__)
 
+    @classmethod
+    def default_choice_name(cls) -> str:
+        """Flags such as `--encoder.path=...` without `--encoder.type` mean the embedded default
+        (draccus otherwise refuses them with "Expected a dict with a 'type' key")."""
+        return "world_model"
+
 
 class Encoder(abc.ABC):
     """Maps uint8 frames (T, H, W, 3) to per-step features (T, D)."""
