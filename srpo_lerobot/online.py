@@ -12,7 +12,7 @@ successes 1.0, failures alpha * sigmoid(z) from their distance to the batch's su
 (3) advantages standardised within each group, groups outside the success band skipped; (4)
 --epochs passes of the clipped surrogate (asymmetric clip) + kl_coef * KL to the frozen starting
 policy over the kept rollouts' executed action tokens; (5) a checkpoint and a log entry
-(OUT/rounds/round_NNNN, OUT/rounds/last, OUT/log.json). Round r samples with the policy of round
+(OUT/rounds/round_NNNN, the newest --keep_rounds kept; OUT/rounds/last; OUT/log.json). Round r samples with the policy of round
 r - 1 and every seed derives from (--seed, round, group, sample): a resumed run equals an
 uninterrupted one.
 """
@@ -66,7 +66,7 @@ TRAINING_STATE = "training_state.pt"
 LOG_FILE = "log.json"
 CONFIG_FILE = "online_config.json"
 # Flags that may change between a run and its resumption (they do not change the results).
-RESUMABLE_CHANGES = ("rounds", "num_workers", "num_threads", "resume")
+RESUMABLE_CHANGES = ("rounds", "num_workers", "num_threads", "resume", "keep_rounds")
 
 
 @dataclass
@@ -121,6 +121,9 @@ class OnlineConfig:
     image_size: int = 96
     # torch threads of the main process (more than the free cores slows everything down).
     num_threads: int = 1
+    # Round checkpoints kept on disk, newest first (0 keeps all): each holds the policy and its
+    # optimizer state (~50 MB for the one-shot token policy, 4 GB over 80 rounds).
+    keep_rounds: int = 5
     resume: bool = False
 
     def __post_init__(self) -> None:
@@ -167,6 +170,8 @@ class OnlineConfig:
             raise ValueError("--rounds, --epochs and --minibatch_size must be >= 1")
         if self.num_workers < 0:
             raise ValueError(f"--num_workers={self.num_workers} must be >= 0")
+        if self.keep_rounds < 0:
+            raise ValueError(f"--keep_rounds={self.keep_rounds} must be >= 0 (0 keeps every round)")
         if not 0 <= self.min_group_success <= self.max_group_success <= 1:
             raise ValueError(
                 "need 0 <= --min_group_success <= --max_group_success <= 1, got "
@@ -372,9 +377,17 @@ def update_policy(
 
 
 def save_round(
-    out: Path, round_index: int, policy, preprocessor, postprocessor, optimizer, entry: dict
+    out: Path,
+    round_index: int,
+    policy,
+    preprocessor,
+    postprocessor,
+    optimizer,
+    entry: dict,
+    keep_rounds: int = 0,
 ) -> Path:
-    """Write the round's checkpoint into a temp folder, rename it, repoint `last`."""
+    """Write the round's checkpoint into a temp folder, rename it, repoint `last`, then delete
+    all but the newest `keep_rounds` round checkpoints (0: none)."""
     rounds = out / ROUNDS_DIR
     final = rounds / f"round_{round_index:04d}"
     tmp = rounds / f".round_{round_index:04d}.tmp"
@@ -391,6 +404,9 @@ def save_round(
     link.unlink(missing_ok=True)
     link.symlink_to(final.name)
     os.replace(link, rounds / LAST_LINK)
+    if keep_rounds:
+        for old in sorted(rounds.glob("round_[0-9]*"))[:-keep_rounds]:
+            shutil.rmtree(old)
     return final
 
 
@@ -557,7 +573,16 @@ def run_online(cfg: OnlineConfig) -> list[dict]:
                 encoder,
             )
             began = time.perf_counter()
-            save_round(out, round_index, policy, preprocessor, postprocessor, optimizer, entry)
+            save_round(
+                out,
+                round_index,
+                policy,
+                preprocessor,
+                postprocessor,
+                optimizer,
+                entry,
+                cfg.keep_rounds,
+            )
             entry["timings_s"]["checkpoint"] = time.perf_counter() - began
             log.append(entry)
             write_json_atomically(out / LOG_FILE, log)

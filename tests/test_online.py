@@ -130,8 +130,12 @@ def test_tiny_run_checkpoints_every_round_and_resume_matches(checkpoint, tmp_pat
 
     resumed_dir = tmp_path / "resumed"
     run_online(online_config(checkpoint, resumed_dir, rounds=1))
-    resumed = run_online(online_config(checkpoint, resumed_dir, rounds=2, resume=True))
+    # --keep_rounds may change on resume (it changes no result): only the newest round stays
+    resumed = run_online(
+        online_config(checkpoint, resumed_dir, rounds=2, resume=True, keep_rounds=1)
+    )
     assert without_timings(resumed) == without_timings(straight)
+    assert sorted(p.name for p in (resumed_dir / "rounds").iterdir()) == ["last", "round_0001"]
     assert json.loads((resumed_dir / "log.json").read_text())[1]["round"] == 1
     a = load_file(rounds / "last" / "pretrained_model" / "model.safetensors")
     b = load_file(resumed_dir / "rounds" / "last" / "pretrained_model" / "model.safetensors")
