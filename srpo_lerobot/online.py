@@ -12,9 +12,9 @@ successes 1.0, failures alpha * sigmoid(z) from their distance to the batch's su
 (3) advantages standardised within each group, groups outside the success band skipped; (4)
 --epochs passes of the clipped surrogate (asymmetric clip) + kl_coef * KL to the frozen starting
 policy over the kept rollouts' executed action tokens; (5) a checkpoint and a log entry
-(OUT/rounds/round_NNNN, the newest --keep_rounds kept; OUT/rounds/last; OUT/log.json). Round r samples with the policy of round
-r - 1 and every seed derives from (--seed, round, group, sample): a resumed run equals an
-uninterrupted one.
+(OUT/rounds/round_NNNN, the newest --keep_rounds of them kept; OUT/rounds/last; OUT/log.json).
+Round r samples with the policy of round r - 1 and every seed derives from (--seed, round,
+group, sample): a resumed run equals an uninterrupted one.
 """
 
 import json
