@@ -29,7 +29,7 @@ from lerobot.configs import PreTrainedConfig, parser
 from sim_xarm7.recording import plan_episode
 from srpo_lerobot.atomic_files import write_json_atomically
 from srpo_lerobot.bench import run_cli
-from srpo_lerobot.cli import configure_logging
+from srpo_lerobot.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.online import LOG_FILE, OnlineConfig, run_online
@@ -255,6 +255,7 @@ def run_method(
 @parser.wrap()
 def main(cfg: OnlineBenchConfig) -> None:
     configure_logging()
+    stop_on_sigterm()
     unknown = sorted(set(cfg.methods) - set(METHODS))
     if unknown:
         raise ValueError(f"--methods: unknown {unknown}; choose from {list(METHODS)}")

@@ -28,7 +28,7 @@ from lerobot.datasets import LeRobotDatasetMetadata
 from sim_xarm7.tasks import TASKS
 from srpo_lerobot.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.bench import run_cli
-from srpo_lerobot.cli import configure_logging
+from srpo_lerobot.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.eval import EVAL_INFO_FILENAME, wilson_interval
 from srpo_lerobot.weighting import AWR_WEIGHTINGS, PROGRESS_FILENAME, AWRConfig, awr_frame_weights
 
@@ -263,6 +263,7 @@ def summarise_arm(infos: list[dict], seeds: list[int], wall: float) -> dict:
 @parser.wrap()
 def main(cfg: PolicyBenchConfig) -> None:
     configure_logging()
+    stop_on_sigterm()
     unknown = sorted(set(cfg.arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arm(s) {unknown}; choose from {', '.join(ARMS)}")

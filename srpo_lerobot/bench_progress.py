@@ -23,7 +23,7 @@ import torch
 from lerobot.configs import parser
 
 from srpo_lerobot.atomic_files import write_json_atomically, write_text_atomically
-from srpo_lerobot.cli import configure_logging
+from srpo_lerobot.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.encoders import EncoderConfig
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
@@ -352,6 +352,7 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
 @parser.wrap()
 def main(cfg: ProgressBenchConfig) -> None:
     configure_logging()
+    stop_on_sigterm()
     report = run_benchmark(cfg)
     print(markdown_table(report))
     print(json.dumps(report.get("goals_met", {}), indent=2))

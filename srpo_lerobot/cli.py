@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import signal
 
 DEFAULT_LOG_FORMAT = "%(levelname)s %(name)s: %(message)s"
 
@@ -15,3 +16,9 @@ def configure_logging(fmt: str = DEFAULT_LOG_FORMAT) -> None:
     `basicConfig` into a no-op and silently hides every INFO line, such as srpo-viz's URL.
     """
     logging.basicConfig(level=logging.INFO, format=fmt, force=True)
+
+
+def stop_on_sigterm() -> None:
+    """`kill PID` (or a scheduler's SIGTERM) stops the command like Ctrl-C, so `finally` blocks run:
+    temp files are removed, sim workers closed and partial outputs left resumable."""
+    signal.signal(signal.SIGTERM, signal.default_int_handler)

@@ -26,7 +26,7 @@ import draccus
 import pandas as pd
 
 from srpo_lerobot.atomic_files import write_json_atomically, write_text_atomically
-from srpo_lerobot.cli import configure_logging
+from srpo_lerobot.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.metrics import metrics_by_task
 from srpo_lerobot.weighting import PROGRESS_FILENAME
@@ -271,6 +271,7 @@ def write_report(cfg: DemoConfig, seconds: dict[str, float | None]) -> Path:
 
 def main() -> None:
     configure_logging("%(message)s")
+    stop_on_sigterm()
     cfg = draccus.parse(DemoConfig)
     missing = [str(p) for p in (cfg.dataset_recipe, cfg.policy_recipe) if not Path(p).is_file()]
     if missing:

@@ -54,6 +54,7 @@ from sim_xarm7.recording import CAMERA_KEYS, FRAME_FEATURES, dataset_features
 from sim_xarm7.tasks import ENV_STATE_DIM, TASKS
 from srpo_lerobot.atomic_files import write_json_atomically
 from srpo_lerobot.checkpointed_dataset import CheckpointedDataset
+from srpo_lerobot.cli import stop_on_sigterm
 from srpo_lerobot.record import ROBOT_TYPE
 
 logger = logging.getLogger(__name__)
@@ -469,7 +470,7 @@ def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder of --record_root is verbose otherwise
     cfg = draccus.parse(SRPOEvalConfig, args=sys.argv[1:])
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # a kill stops it like Ctrl-C
+    stop_on_sigterm()
     try:
         info = evaluate(cfg)
     except (ValueError, OSError) as error:

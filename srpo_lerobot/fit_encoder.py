@@ -12,7 +12,7 @@ from pathlib import Path
 
 from lerobot.configs import parser
 
-from srpo_lerobot.cli import configure_logging
+from srpo_lerobot.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, DatasetError, EpisodeReader
 
@@ -29,6 +29,7 @@ class FitEncoderConfig:
 @parser.wrap()
 def main(cfg: FitEncoderConfig) -> None:
     configure_logging()
+    stop_on_sigterm()
     try:
         reader = EpisodeReader(cfg.dataset, require_labels=False)
     except DatasetError as err:

@@ -35,7 +35,7 @@ from tqdm import tqdm
 from sim_xarm7.model import CAMERAS
 from sim_xarm7.recording import resolve_tasks
 from srpo_lerobot.atomic_files import write_json_atomically
-from srpo_lerobot.cli import configure_logging
+from srpo_lerobot.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.clusters import ClusterConfig
 from srpo_lerobot.encoders import EncoderConfig, make_encoder
 from srpo_lerobot.encoders.world_model import WorldModelConfig
@@ -595,6 +595,7 @@ def run_online(cfg: OnlineConfig) -> list[dict]:
 @parser.wrap()
 def main(cfg: OnlineConfig) -> None:
     configure_logging()
+    stop_on_sigterm()
     try:
         log = run_online(cfg)
     except (ValueError, FileExistsError, FileNotFoundError) as err:

@@ -22,7 +22,6 @@ import json
 import logging
 import os
 import shutil
-import signal
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -43,6 +42,7 @@ from lerobot.utils.utils import init_logging
 
 from srpo_lerobot.advantages import AdvantageConfig
 from srpo_lerobot.atomic_files import write_json_atomically
+from srpo_lerobot.cli import stop_on_sigterm
 from srpo_lerobot.clusters import ClusterConfig
 from srpo_lerobot.encoders import EncoderConfig
 from srpo_lerobot.encoders.world_model import WorldModelConfig
@@ -426,7 +426,7 @@ def main() -> None:
     init_logging()
     os.environ.setdefault("MUJOCO_GL", "egl")
     cfg = draccus.parse(SRPORetrainConfig, args=sys.argv[1:])
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # a kill stops it like Ctrl-C
+    stop_on_sigterm()
     try:
         rounds = retrain(cfg)
     except (ValueError, OSError, RuntimeError) as error:

@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from srpo_lerobot.advantages import AdvantageConfig, DeltaMoments, progress_delta, standardise
 from srpo_lerobot.atomic_files import write_json_atomically
-from srpo_lerobot.cli import configure_logging
+from srpo_lerobot.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.clusters import ClusterConfig, SuccessClusters, fit_success_clusters
 from srpo_lerobot.encoders import Encoder, EncoderConfig, make_encoder
 from srpo_lerobot.encoders.world_model import WorldModelConfig
@@ -401,6 +401,7 @@ def write_outputs(result: ScoreResult, out_dir: Path) -> tuple[Path, Path]:
 @parser.wrap()
 def main(cfg: ScoreConfig) -> None:
     configure_logging()
+    stop_on_sigterm()
     try:
         result = score_dataset(cfg)
     except (DatasetError, FileNotFoundError, ValueError) as err:

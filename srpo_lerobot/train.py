@@ -56,6 +56,7 @@ from lerobot.utils.random_utils import set_seed
 from lerobot.utils.utils import cycle, init_logging
 from tqdm import tqdm
 
+from srpo_lerobot.cli import stop_on_sigterm
 from srpo_lerobot.per_sample_loss import PerSampleLossModel, get_per_sample_loss
 from srpo_lerobot.weighting import (
     PROGRESS_FILENAME,
@@ -523,6 +524,7 @@ def main() -> None:
     parser.load_plugin("srpo_lerobot.policies")
     # LeRobot's config parser reads sys.argv, so the resume shorthand is expanded in place.
     sys.argv[1:] = resume_argv(sys.argv[1:])
+    stop_on_sigterm()
     train()
 
 

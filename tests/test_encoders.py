@@ -2,6 +2,11 @@
 
 import json
 import logging
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -173,3 +178,35 @@ def test_world_model_fits_on_stacked_cameras(reader, tmp_path):
     path = fit_world_model(WorldModelConfig(steps=3, batch_pairs=8), both, tmp_path, seed=0)
     encoder = make_encoder(WorldModelConfig(path=str(path)), reader=both)
     assert encoder.frame_features(both.read(0).frames).shape[1] == 128
+
+
+def test_sigterm_stops_a_fit_like_ctrl_c(reader, tmp_path):
+    """`kill PID` during srpo-fit-encoder: the decoded-frame memmap in TMPDIR (GBs for a large
+    dataset) is removed and the last training state stays for the resumed fit."""
+    temp, out = tmp_path / "tmp", tmp_path / "world_model"
+    temp.mkdir()
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "srpo_lerobot.fit_encoder",
+            f"--dataset.root={reader.root}",
+            f"--output_dir={out}",
+            "--world_model.steps=100000",
+            "--world_model.checkpoint_every=5",
+        ],
+        env={**os.environ, "TMPDIR": str(temp)},
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120
+    while not (out / "training_state.pt").is_file():
+        assert process.poll() is None, process.stderr.read()
+        assert time.monotonic() < deadline, "the fit wrote no training state"
+        time.sleep(0.2)
+    assert any(temp.iterdir())  # the frames being fitted on
+    process.send_signal(signal.SIGTERM)
+    stderr = process.communicate(timeout=60)[1]
+    assert process.returncode != 0 and "KeyboardInterrupt" in stderr
+    assert not any(temp.iterdir())
+    assert (out / "training_state.pt").is_file()
