@@ -1,4 +1,5 @@
-"""Progress increments D_t and standardised advantages A_t = (D_t - mu) / sigma (paper eq. 17)."""
+"""Progress increments D_t and standardised advantages A_t = (D_t - mu) / sigma (paper eq. 17),
+optionally with mu and sigma taken per bin of the episode's time fraction."""
 
 from __future__ import annotations
 
@@ -13,6 +14,15 @@ class AdvantageConfig:
     # the first frame). k >= 1: the chunk increment R_{t+k} - R_t (clamped to the episode's last
     # frame, as LeRobot's RA-BC does), to match policies that act in chunks of k actions.
     horizon: int = 0
+    # 1: one mean and std over all steps of all episodes (the paper). n > 1: a mean and std per
+    # equal bin of the episode's time fraction t / (T - 1), a baseline for where in the task a
+    # step is: progress in latent space rises fastest in the approach for every episode, which
+    # otherwise draws AWR's weight to the approach and away from the grasp.
+    time_bins: int = 1
+
+    def __post_init__(self) -> None:
+        if self.time_bins < 1:
+            raise ValueError(f"--advantage.time_bins must be >= 1, got {self.time_bins}")
 
 
 def progress_delta(progress: np.ndarray, horizon: int = 0) -> np.ndarray:
@@ -55,3 +65,41 @@ class DeltaMoments:
 def standardise(deltas: np.ndarray, moments: DeltaMoments, eps: float = 1e-8) -> np.ndarray:
     """A_t = (D_t - mu) / sigma with the global statistics; sigma floored at eps."""
     return (np.asarray(deltas, dtype=np.float64) - moments.mean) / max(moments.std, eps)
+
+
+def time_bins(length: int, bins: int) -> np.ndarray:
+    """Each step's bin of its episode's time fraction t / (T - 1), `bins` equal bins on [0, 1]."""
+    fraction = np.arange(length) / max(length - 1, 1)
+    return np.minimum((fraction * bins).astype(np.int64), bins - 1)
+
+
+@dataclass
+class BinnedDeltaMoments:
+    """DeltaMoments per time-fraction bin (one bin: the global statistics of eq. 17)."""
+
+    bins: int = 1
+
+    def __post_init__(self) -> None:
+        self.moments = [DeltaMoments() for _ in range(self.bins)]
+
+    def update(self, deltas: np.ndarray) -> None:
+        """Add one episode's increments."""
+        deltas = np.asarray(deltas, dtype=np.float64)
+        which = time_bins(len(deltas), self.bins)
+        for b, moments in enumerate(self.moments):
+            moments.update(deltas[which == b])
+
+    def standardise(self, deltas: np.ndarray) -> np.ndarray:
+        """One episode's advantages, each step against its own bin's mean and std."""
+        deltas = np.asarray(deltas, dtype=np.float64)
+        which = time_bins(len(deltas), self.bins)
+        out = np.empty_like(deltas)
+        for b, moments in enumerate(self.moments):
+            out[which == b] = standardise(deltas[which == b], moments)
+        return out
+
+    def summary(self) -> dict[str, list[float]]:
+        return {
+            "delta_mean": [m.mean for m in self.moments],
+            "delta_std": [m.std for m in self.moments],
+        }

@@ -29,6 +29,7 @@ from sim_xarm7.tasks import TASKS
 from srpo_lerobot.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.bench import run_cli
 from srpo_lerobot.cli import configure_logging, stop_on_sigterm
+from srpo_lerobot.episodes import dataset_fingerprint
 from srpo_lerobot.eval import EVAL_INFO_FILENAME, wilson_interval
 from srpo_lerobot.weighting import AWR_WEIGHTINGS, PROGRESS_FILENAME, AWRConfig, awr_frame_weights
 
@@ -53,8 +54,13 @@ class PolicyBenchConfig:
     eval_seed: int = 200_000
     policy_recipe: Path = REPO / "policies" / "act_state_bench.yaml"
     # Extra srpo-score / srpo-train flags (e.g. --encoder.steps=..., --steps=...). The default
-    # scores chunk increments R_{t+10} - R_t, matching the recipe's 10-action chunks.
-    score_args: list[str] = field(default_factory=lambda: ["--advantage.horizon=10"])
+    # scores chunk increments R_{t+10} - R_t, matching the recipe's 10-action chunks, standardised
+    # per tenth of the episode: with one global mean the put_apple training data's successes put
+    # a mean weight of 7.9 on the approach and 0.6-0.7 on reaching and grasping (below the
+    # failures' 0.7), with ten bins 3.0 and 1.1-2.1 (the failures' stay at 0.6-0.9).
+    score_args: list[str] = field(
+        default_factory=lambda: ["--advantage.horizon=10", "--advantage.time_bins=10"]
+    )
     train_args: list[str] = field(default_factory=list)
     work_dir: Path = Path("outputs/bench_policy")
     output: Path = Path("bench/results/policy.json")
@@ -212,11 +218,12 @@ def weights_by_stage(frames: pd.DataFrame, truth: pd.DataFrame, task: str) -> di
     }
 
 
-def markdown(results: dict, command: str) -> str:
+def markdown(results: dict) -> str:
+    commands = sorted({r["command"] for arms in results.values() for r in arms.values()})
     lines = [
         "# Policy benchmark (`srpo-bench policy`)",
         "",
-        f"`{command}`",
+        *[f"`{c}`" for c in commands],
         "",
         "| task | arm | success [95 % Wilson] | episodes | per seed | wall time |",
         "|---|---|---|---|---|---|",
@@ -239,7 +246,7 @@ def markdown(results: dict, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def summarise_arm(infos: list[dict], seeds: list[int], wall: float) -> dict:
+def summarise_arm(infos: list[dict], seeds: list[int], wall: float, command: str) -> dict:
     successes = sum(i["aggregated"]["successes"] for i in infos)
     episodes = sum(i["aggregated"]["num_episodes"] for i in infos)
     stages: dict[str, int] = {}
@@ -257,7 +264,34 @@ def summarise_arm(infos: list[dict], seeds: list[int], wall: float) -> dict:
             np.mean([i["aggregated"]["mean_final_progress"] for i in infos])
         ),
         "final_stages": stages,
+        "command": command,
     }
+
+
+def merge_with_earlier(output: Path, results: dict, analysis: dict) -> tuple[dict, dict]:
+    """Keep the tasks and arms an earlier run benchmarked (one task or arm at a time), each arm
+    with the command that produced it; refuse arms trained on a different recording of a task."""
+    earlier = json.loads(output.read_text()) if output.is_file() else {}
+    meta = earlier.pop("_meta", {})
+    earlier_analysis = meta.get("analysis", {})
+    for task in results:
+        before = earlier_analysis.get(task, {}).get("dataset_fingerprint")
+        now = analysis[task]["dataset_fingerprint"]
+        if before not in (None, now) and set(earlier.get(task, {})) - set(results[task]):
+            raise ValueError(
+                f"{output} holds {task} arms trained on another recording (dataset fingerprint "
+                f"{before}, now {now}); re-run every arm of {task} or write to another --output"
+            )
+    merged = {task: dict(arms) for task, arms in earlier.items()}
+    for arms in merged.values():
+        for r in arms.values():
+            r.setdefault("command", meta.get("command"))
+    for task, arms in results.items():
+        merged.setdefault(task, {}).update(arms)
+    merged_analysis = {**earlier_analysis}
+    for task, entry in analysis.items():
+        merged_analysis[task] = {**earlier_analysis.get(task, {}), **entry}
+    return merged, merged_analysis
 
 
 @parser.wrap()
@@ -280,7 +314,7 @@ def main(cfg: PolicyBenchConfig) -> None:
                 info, seconds = train_and_eval(cfg, task, dataset, arm, seed, work)
                 infos.append(info)
                 wall += seconds
-            results[task][arm] = summarise_arm(infos, list(cfg.train_seeds), wall)
+            results[task][arm] = summarise_arm(infos, list(cfg.train_seeds), wall, command)
             r = results[task][arm]
             print(f"{task} {arm}: {r['success_rate']:.1%} {r['ci95']} over {r['n_episodes']}")
         analysis[task] = {"command": command}
@@ -295,14 +329,14 @@ def main(cfg: PolicyBenchConfig) -> None:
                 frames, truth, task
             )
         analysis[task] |= {
+            "dataset_fingerprint": dataset_fingerprint(
+                LeRobotDatasetMetadata(f"local/{dataset.name}", root=dataset)
+            ),
+            "score_args": cfg.score_args,
             "record_s": stage_seconds(work, "record"),
             "score_s": stage_seconds(work, "score"),
         }
-    # Tasks benchmarked by an earlier run (e.g. one task at a time) are kept.
-    earlier = json.loads(cfg.output.read_text()) if cfg.output.is_file() else {}
-    meta = earlier.pop("_meta", {})
-    analysis = {**meta.get("analysis", {}), **analysis}
-    results = {**earlier, **results}
+    results, analysis = merge_with_earlier(cfg.output, results, analysis)
     payload = {
         **results,
         "_meta": {
@@ -318,5 +352,5 @@ def main(cfg: PolicyBenchConfig) -> None:
         },
     }
     write_json_atomically(cfg.output, payload)
-    write_text_atomically(cfg.output.with_suffix(".md"), markdown(results, command))
+    write_text_atomically(cfg.output.with_suffix(".md"), markdown(results))
     print(f"wrote {cfg.output} and {cfg.output.with_suffix('.md')}")

@@ -27,7 +27,7 @@ import pyarrow.parquet as pq
 from lerobot.configs import parser
 from tqdm import tqdm
 
-from srpo_lerobot.advantages import AdvantageConfig, DeltaMoments, progress_delta, standardise
+from srpo_lerobot.advantages import AdvantageConfig, BinnedDeltaMoments, progress_delta
 from srpo_lerobot.atomic_files import write_json_atomically
 from srpo_lerobot.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.clusters import ClusterConfig, SuccessClusters, fit_success_clusters
@@ -292,7 +292,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
             r["progress"] = failure_progress(to_success, scales[task], cfg.progress.alpha)
     encode_seconds = time.perf_counter() - encode_began
 
-    moments = DeltaMoments()
+    moments = BinnedDeltaMoments(cfg.advantage.time_bins)
     for r in records:
         r["delta"] = progress_delta(r["progress"], cfg.advantage.horizon)
         moments.update(r["delta"])
@@ -307,7 +307,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
             "frame_index": r["frame_index"],
             "progress": r["progress"],
             "delta": r["delta"],
-            "advantage": standardise(r["delta"], moments),
+            "advantage": moments.standardise(r["delta"]),
             "centre_distance": r["centre_distance"],
             "centre_cluster": r["centre_cluster"],
         }
@@ -352,8 +352,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
         },
         "advantage": {
             **asdict(cfg.advantage),
-            "delta_mean": moments.mean,
-            "delta_std": moments.std,
+            **moments.summary(),
         },
         "seed": cfg.seed,
         "tasks": {

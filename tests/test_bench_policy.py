@@ -66,3 +66,30 @@ def test_unknown_arm_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "argv", ["x", "--arms=[awr,dagger]", f"--work_dir={tmp_path}"])
     with pytest.raises(ValueError, match=r"unknown arm.*dagger"):
         bench_policy.main()
+
+
+def test_a_rerun_arm_replaces_only_itself_and_only_on_the_same_recording(tmp_path):
+    """`--arms=[awr]` after a full run: the other arms stay, each with the command that made it;
+    arms of another recording of the task are never mixed in."""
+    output = tmp_path / "policy.json"
+    earlier = {
+        "put_apple": {"awr": {"success_rate": 0.3}, "bc": {"success_rate": 0.6}},
+        "select_card": {"bc": {"success_rate": 0.5}},
+        "_meta": {
+            "command": "first",
+            "analysis": {"put_apple": {"dataset_fingerprint": "aa", "record_s": 1.0}},
+        },
+    }
+    output.write_text(json.dumps(earlier))
+    new = {"put_apple": {"awr": {"success_rate": 0.9, "command": "second"}}}
+    results, analysis = bench_policy.merge_with_earlier(
+        output, new, {"put_apple": {"dataset_fingerprint": "aa", "score_s": 2.0}}
+    )
+    assert results["put_apple"] == {
+        "awr": {"success_rate": 0.9, "command": "second"},
+        "bc": {"success_rate": 0.6, "command": "first"},
+    }
+    assert results["select_card"]["bc"]["command"] == "first"
+    assert analysis["put_apple"] == {"dataset_fingerprint": "aa", "record_s": 1.0, "score_s": 2.0}
+    with pytest.raises(ValueError, match="another recording"):
+        bench_policy.merge_with_earlier(output, new, {"put_apple": {"dataset_fingerprint": "bb"}})

@@ -6,7 +6,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from srpo_lerobot.advantages import DeltaMoments, progress_delta, standardise
+from srpo_lerobot.advantages import (
+    AdvantageConfig,
+    BinnedDeltaMoments,
+    DeltaMoments,
+    progress_delta,
+    standardise,
+    time_bins,
+)
 from srpo_lerobot.clusters import ClusterConfig, fit_success_clusters
 from srpo_lerobot.metrics import (
     average_metrics,
@@ -201,3 +208,33 @@ def test_task_metrics_and_average_skip_missing_values():
 def test_episode_max_failure_normalisation_follows_appendix_b():
     d = np.array([4.0, 2.0, 1.0, 0.0])
     np.testing.assert_allclose(failure_progress_episode_max(d), [0.0, 0.5, 0.75, 1.0])
+
+
+def test_time_binned_advantages_compare_steps_at_the_same_point_of_the_task():
+    """Two episodes of different lengths, each rising fast early: with one bin the early steps
+    get every high advantage; with time bins each half of an episode is judged on its own."""
+    fast_start = [np.array([0.5, 0.3, 0.1, 0.1]), np.array([0.4, 0.4, 0.2, 0.0, 0.1, 0.1])]
+    one, two = BinnedDeltaMoments(1), BinnedDeltaMoments(2)
+    for d in fast_start:
+        one.update(d)
+        two.update(d)
+    flat = np.concatenate(fast_start)
+    np.testing.assert_allclose(
+        np.concatenate([one.standardise(d) for d in fast_start]), standardise(flat, _moments(flat))
+    )
+    binned = [two.standardise(d) for d in fast_start]
+    late = [time_bins(len(d), 2) == 1 for d in fast_start]
+    assert all((one.standardise(d)[h] < 0).all() for d, h in zip(fast_start, late, strict=True))
+    late_binned = np.concatenate([a[h] for a, h in zip(binned, late, strict=True)])
+    assert late_binned.max() > 0  # late steps that gain more than others do late stand out
+    assert late_binned.mean() == pytest.approx(0, abs=1e-9)
+    assert late_binned.std() == pytest.approx(1)
+    assert time_bins(1, 10).tolist() == [0] and time_bins(11, 10).tolist()[-2:] == [9, 9]
+    with pytest.raises(ValueError, match="time_bins"):
+        AdvantageConfig(time_bins=0)
+
+
+def _moments(values):
+    moments = DeltaMoments()
+    moments.update(values)
+    return moments
