@@ -54,28 +54,34 @@ class PolicyBenchConfig:
     eval_seed: int = 200_000
     policy_recipe: Path = REPO / "policies" / "act_state_bench.yaml"
     # Extra srpo-score / srpo-train flags (e.g. --encoder.steps=..., --steps=...). The default
-    # scores chunk increments R_{t+10} - R_t, matching the recipe's 10-action chunks, standardised
-    # per tenth of the episode: with one global mean the put_apple training data's successes put
-    # a mean weight of 7.9 on the approach and 0.6-0.7 on reaching and grasping (below the
-    # failures' 0.7), with ten bins 3.0 and 1.1-2.1 (the failures' stay at 0.6-0.9).
-    score_args: list[str] = field(
-        default_factory=lambda: ["--advantage.horizon=10", "--advantage.time_bins=10"]
-    )
+    # scores chunk increments R_{t+10} - R_t, matching the recipe's 10-action chunks. Adding
+    # --advantage.time_bins=10 evens the weight of successes over the task's stages (put_apple:
+    # approach 7.9 -> 3.0, reach and grasp 0.6-0.7 -> 1.1-2.1) but not the success rate: awr
+    # put_apple 28.5 % vs 30.5 %, select_card 81.5 % vs 86 % (bench/results/policy_awr_time_bins.json).
+    score_args: list[str] = field(default_factory=lambda: ["--advantage.horizon=10"])
     train_args: list[str] = field(default_factory=list)
     work_dir: Path = Path("outputs/bench_policy")
     output: Path = Path("bench/results/policy.json")
     num_workers: int = 2
 
 
-def timed(work: Path, key: str, run) -> float:
-    """Run `run()` once and keep its wall time in WORK/timings/KEY.json; later calls reuse it.
+def timed(work: Path, key: str, run, flags: list[str] | None = None) -> float:
+    """Run `run()` once and keep its wall time in WORK/timings/KEY.json; later calls reuse it,
+    unless they pass other extra `flags` than the run that did the work (then it refuses).
 
     One file per stage, so bench processes running different arms of a task never race."""
     path = work / "timings" / f"{key}.json"
-    if not path.is_file():
+    if path.is_file():
+        stored = json.loads(path.read_text()).get("flags")
+        if stored is not None and flags is not None and stored != flags:
+            raise ValueError(
+                f"{work} holds a {key} stage run with {stored}, not {flags}; use another "
+                f"--work_dir, or delete {work} to redo it"
+            )
+    else:
         start = time.perf_counter()
         run()
-        write_json_atomically(path, {"wall_s": time.perf_counter() - start})
+        write_json_atomically(path, {"wall_s": time.perf_counter() - start, "flags": flags})
     return stage_seconds(work, key)
 
 
@@ -107,7 +113,7 @@ def record_and_score(cfg: PolicyBenchConfig, task: str, work: Path) -> Path:
         )
 
     timed(work, "record", record)
-    timed(work, "score", score)
+    timed(work, "score", score, cfg.score_args)
     return dataset
 
 
@@ -146,7 +152,7 @@ def train_and_eval(
             ],
         )
 
-    wall = timed(work, f"train_{arm}_seed{seed}", train)
+    wall = timed(work, f"train_{arm}_seed{seed}", train, cfg.train_args)
     wall += timed(work, f"eval_{arm}_seed{seed}", evaluate)
     info = json.loads((run / "eval" / EVAL_INFO_FILENAME).read_text())
     return info, wall

@@ -12,7 +12,8 @@ from srpo_lerobot import bench_policy
 from srpo_lerobot.eval import wilson_interval
 
 
-def _run(monkeypatch: pytest.MonkeyPatch, work: Path, output: Path) -> dict:
+def _run(monkeypatch: pytest.MonkeyPatch, work: Path, output: Path, *score_flags: str) -> dict:
+    score_args = ["--encoder.type=world_model", "--encoder.steps=20", "--encoder.batch_pairs=8"]
     argv = [
         "srpo-bench-policy",
         "--tasks=[put_apple]",
@@ -20,7 +21,7 @@ def _run(monkeypatch: pytest.MonkeyPatch, work: Path, output: Path) -> dict:
         "--train_seeds=[0]",
         "--num_episodes=4",
         "--eval_episodes=2",
-        "--score_args=[--encoder.type=world_model,--encoder.steps=20,--encoder.batch_pairs=8]",
+        f"--score_args=[{','.join([*score_args, *score_flags])}]",
         "--train_args=[--steps=4,--batch_size=4,--save_freq=4,--log_freq=2]",
         f"--work_dir={work}",
         f"--output={output}",
@@ -60,6 +61,10 @@ def test_policy_bench_writes_the_schema_and_reuses_finished_work(tmp_path, monke
     again = _run(monkeypatch, work, output)
     assert checkpoint.stat().st_mtime_ns == trained_at, "a finished arm is not retrained"
     assert again["put_apple"] == results["put_apple"]
+
+    # other scoring flags on the same work dir would mix two progress files' arms: refused
+    with pytest.raises(ValueError, match="score stage run with"):
+        _run(monkeypatch, work, output, "--advantage.time_bins=10")
 
 
 def test_unknown_arm_is_refused(tmp_path, monkeypatch):
