@@ -170,7 +170,7 @@ def frames_with_weights(dataset: Path, arm: str) -> pd.DataFrame:
     progress = pd.read_parquet(dataset / PROGRESS_FILENAME).sort_values("index", kind="stable")
     episodes = meta.episodes.to_pandas()[["episode_index", "expert_mode", "success"]]
     frames = progress.merge(episodes, on="episode_index")
-    frames["weight"] = awr_frame_weights(arm, frames, AWRConfig())
+    frames["weight"] = awr_frame_weights(arm, frames, AWRConfig(), meta)
     return frames
 
 

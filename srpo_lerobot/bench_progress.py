@@ -24,16 +24,25 @@ from lerobot.configs import parser
 
 from srpo_lerobot.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.cli import configure_logging, stop_on_sigterm
+from srpo_lerobot.clusters import ClusterConfig, fit_success_clusters
 from srpo_lerobot.encoders import EncoderConfig
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.metrics import (
     JSD_BINS,
+    ground_truth_spearman,
     metrics_by_task,
     monotonicity,
     temporal_correlation,
 )
-from srpo_lerobot.progress import causal_prefix_embeddings, distances, success_progress
+from srpo_lerobot.progress import (
+    FailureScale,
+    causal_prefix_embeddings,
+    distances,
+    failure_progress,
+    failure_progress_episode_max,
+    success_progress,
+)
 from srpo_lerobot.score import ProgressConfig, ScoreConfig, score_dataset
 
 logger = logging.getLogger(__name__)
@@ -144,10 +153,13 @@ def measure_scoring(cfg: ScoreConfig, episodes: list[int], work: Path) -> dict:
 
 
 def oracle_state_ceiling(reader: EpisodeReader, episodes: list[int], cfg: ProgressConfig) -> dict:
-    """SC and Mono of successes when the features are the sim's privileged state (robot + objects).
+    """The benchmark's curve metrics when the features are the sim's privileged state (robot +
+    objects), scored by the same construction (prefix mean vs own video; failures vs the nearest
+    success-cluster centre of their task, normalised as `cfg.failure_reward`).
 
-    Not an encoder (it reads state, not pixels): it shows how monotone the SRPO success curve
-    (prefix aggregate vs full video) can be on these trajectories with perfect features.
+    Not an encoder (it reads state, not pixels): it shows how monotone the SRPO success curve can
+    be on these trajectories, and how well its failure curves can follow the sim's stages, with
+    perfect features.
     """
     import pandas as pd
 
@@ -159,20 +171,45 @@ def oracle_state_ceiling(reader: EpisodeReader, episodes: list[int], cfg: Progre
     data = pd.read_parquet(reader.root / "data", columns=["episode_index", *keys])
     state = np.hstack([np.stack(data[k].to_numpy()) for k in keys]).astype(np.float64)
     state = (state - state.mean(axis=0)) / (state.std(axis=0) + 1e-6)
-    curves = []
+    by_task: dict[str, list[tuple[bool, np.ndarray, np.ndarray | None]]] = {}
     for ep_idx in episodes:
-        if not reader.read(ep_idx, decode=False).success:
-            continue
+        episode = reader.read(ep_idx, decode=False)
         prefix = causal_prefix_embeddings(
             state[(data["episode_index"] == ep_idx).to_numpy()], "mean"
         )
-        curves.append(success_progress(distances(prefix, prefix[-1:])))
-    return {
+        by_task.setdefault(episode.task, []).append((episode.success, prefix, episode.ground_truth))
+    success_curves, success_truths, failure_curves, failure_truths = [], [], [], []
+    for eps in by_task.values():
+        videos = [prefix[-1] for success, prefix, _ in eps if success]
+        if not videos:
+            continue
+        centres = fit_success_clusters(np.stack(videos), "l2", ClusterConfig()).centres
+        failures = [(prefix, truth) for success, prefix, truth in eps if not success]
+        finals = [distances(prefix[-1], centres)[0] for prefix, _ in failures]
+        scale = FailureScale.fit(np.array(finals)) if finals else None
+        for success, prefix, truth in eps:
+            if success:
+                success_curves.append(success_progress(distances(prefix, prefix[-1:])))
+                success_truths.append(truth)
+                continue
+            to_success = distances(prefix, centres)
+            failure_curves.append(
+                failure_progress_episode_max(to_success)
+                if cfg.failure_reward == "episode_max"
+                else failure_progress(to_success, scale, cfg.alpha)
+            )
+            failure_truths.append(truth)
+    ceiling = {
         "features": keys,
-        "SC": temporal_correlation(curves),
-        "Mono": monotonicity(curves),
-        "n_success": len(curves),
+        "SC": temporal_correlation(success_curves),
+        "Mono": monotonicity(success_curves),
+        "n_success": len(success_curves),
+        "n_failure": len(failure_curves),
     }
+    if all(t is not None for t in success_truths + failure_truths):
+        ceiling["GT_spearman_success"] = ground_truth_spearman(success_curves, success_truths)
+        ceiling["GT_spearman_failure"] = ground_truth_spearman(failure_curves, failure_truths)
+    return ceiling
 
 
 def encoder_config(

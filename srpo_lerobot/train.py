@@ -85,7 +85,8 @@ class SRPOTrainConfig(TrainPipelineConfig):
     """lerobot-train's config plus the sample weighting and what it reads."""
 
     dataset: LocalDatasetConfig = field(default_factory=LocalDatasetConfig)
-    # Sample weighting, one of srpo_lerobot.weighting.WEIGHTINGS: awr, bc, filtered_bc, rabc.
+    # Sample weighting, one of srpo_lerobot.weighting.WEIGHTINGS: awr, awr_state, awr_trajectory,
+    # bc, filtered_bc, rabc.
     weighting: str = "awr"
     awr: AWRConfig = field(default_factory=AWRConfig)
     rabc: RABCConfig = field(default_factory=RABCConfig)

@@ -1,7 +1,8 @@
 """Per-sample loss weights for offline training, looked up by the dataset's global frame `index`.
 
-Registry `WEIGHTINGS`: `awr` (SRPO advantages, one-step AWR), `awr_trajectory` (AWR on each
-episode's SRPO reward, the online stage's reward used offline), `bc` (all frames, weight 1),
+Registry `WEIGHTINGS`: `awr` (SRPO advantages, one-step AWR), `awr_state` (the same weights
+divided by each state's partition Z(s), estimated from neighbouring episodes), `awr_trajectory`
+(AWR on each episode's SRPO reward, the online stage's reward used offline), `bc` (all frames, weight 1),
 `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for comparison).
 Every weighter implements LeRobot's `SampleWeighter` interface, so the trainer treats them alike.
 """
@@ -45,6 +46,10 @@ class AWRConfig:
     # Temperature of awr_trajectory, set from the policy benchmark's put_apple training data (not
     # from success rates): 0.3 puts ~1 % of the weight on failed episodes, 1.0 leaves 17 %.
     trajectory_beta: float = 0.3
+    # awr_state: Z(s_t) averages exp(A / beta) over frame t and the nearest frame of each of the
+    # `state_neighbours` episodes closest to s_t (its own excluded), in the standardised space of
+    # the dataset's observation.state (+ observation.environment_state when recorded).
+    state_neighbours: int = 20
 
     def __post_init__(self) -> None:
         for name in ("beta", "trajectory_beta"):
@@ -54,6 +59,11 @@ class AWRConfig:
                 )
         if not self.max_weight > 0:
             raise ValueError(f"--awr.max_weight must be > 0 (weight clip), got {self.max_weight}")
+        if self.state_neighbours < 1:
+            raise ValueError(
+                f"--awr.state_neighbours must be >= 1 (episodes that estimate Z(s)), got "
+                f"{self.state_neighbours}"
+            )
 
 
 @dataclass
@@ -230,20 +240,92 @@ def trajectory_advantages(progress: pd.DataFrame) -> np.ndarray:
     return (final - final.mean()) / max(float(final.std()), 1e-8)
 
 
-AWR_WEIGHTINGS = ("awr", "awr_trajectory")
+STATE_FEATURES = ("observation.state", "observation.environment_state")
 
 
-def awr_frame_weights(name: str, progress: pd.DataFrame, awr: AWRConfig) -> np.ndarray:
-    """Per-frame weights of the AWR weighting `name` (one of AWR_WEIGHTINGS)."""
+def state_features(meta: LeRobotDatasetMetadata) -> np.ndarray:
+    """Every frame's observation.state (+ observation.environment_state), sorted by `index` and
+    standardised per dimension: the space in which awr_state looks for neighbouring states."""
+    keys = [k for k in STATE_FEATURES if k in meta.features]
+    if STATE_FEATURES[0] not in keys:
+        raise ValueError(
+            f"--weighting=awr_state needs an `{STATE_FEATURES[0]}` feature, which the dataset at "
+            f"{meta.root} lacks; use --weighting=awr."
+        )
+    files = sorted(Path(meta.root).glob("data/*/*.parquet"))
+    table = pd.concat(pd.read_parquet(f, columns=["index", *keys]) for f in files)
+    table = table.sort_values("index", kind="stable")
+    features = np.concatenate([np.stack(table[k].to_numpy()) for k in keys], axis=1)
+    features = features.astype(np.float64)
+    return (features - features.mean(0)) / np.maximum(features.std(0), 1e-6)
+
+
+def state_partition(
+    weights: np.ndarray, features: np.ndarray, episode_index: np.ndarray, neighbours: int
+) -> np.ndarray:
+    """Z(s_t) of AWR's target policy mu(a|s) exp(A / beta) / Z(s): the mean weight over frame t
+    and the nearest frame of each of the `neighbours` other episodes closest to s_t.
+
+    Without it, frame weights also reweight states: the steps where progress moves fast would
+    crowd out the rest, and a stalled episode's hundred near-identical frames would set their own
+    baseline. Frames must be sorted by episode (contiguous episodes)."""
+    weights = np.asarray(weights, dtype=np.float64)
+    starts = np.flatnonzero(np.r_[True, episode_index[1:] != episode_index[:-1]])
+    ends = np.r_[starts[1:], len(weights)]
+    own = np.repeat(np.arange(len(starts)), ends - starts)
+    k = min(neighbours, len(starts) - 1)
+    if k == 0:
+        return weights.copy()
+    x = torch.as_tensor(features, dtype=torch.float32)
+    squared = x.square().sum(1)
+    partition = np.empty(len(weights))
+    chunk = max(1, 2**25 // len(weights))  # ~128 MB of float32 distances at a time
+    for a in range(0, len(weights), chunk):
+        b = min(a + chunk, len(weights))
+        d = (squared[a:b, None] - 2 * x[a:b] @ x.T + squared[None]).numpy()
+        nearest_frame = np.stack(
+            [s + d[:, s:e].argmin(1) for s, e in zip(starts, ends, strict=True)], axis=1
+        )
+        nearest_distance = np.take_along_axis(d, nearest_frame, 1)
+        nearest_distance[np.arange(b - a), own[a:b]] = np.inf
+        chosen = np.argpartition(nearest_distance, k - 1, axis=1)[:, :k]
+        frames = np.take_along_axis(nearest_frame, chosen, 1)
+        partition[a:b] = (weights[a:b] + weights[frames].sum(1)) / (k + 1)
+    return partition
+
+
+AWR_WEIGHTINGS = ("awr", "awr_state", "awr_trajectory")
+
+
+def awr_frame_weights(
+    name: str, progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
+) -> np.ndarray:
+    """Per-frame weights of the AWR weighting `name` (one of AWR_WEIGHTINGS); `progress` sorted
+    by `index` and matching `meta`'s dataset."""
     if name == "awr_trajectory":
         return awr_weights(trajectory_advantages(progress), awr.trajectory_beta, awr.max_weight)
+    if name == "awr_state":
+        # exp(A / beta) unclipped (clipping before dividing by Z(s) would cap the contrast within
+        # a state); the exponent is capped only so that sums of weights stay finite
+        unclipped = np.exp(np.minimum(step_advantages(progress) / awr.beta, 50.0))
+        partition = state_partition(
+            unclipped,
+            state_features(meta),
+            progress["episode_index"].to_numpy(),
+            awr.state_neighbours,
+        )
+        return np.minimum(unclipped / partition, awr.max_weight)
     return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)
 
 
 def make_awr(ctx: WeightingContext, name: str = "awr") -> SampleWeighter:
     progress = load_progress(ctx.progress_path, ctx.meta)
-    weights = awr_frame_weights(name, progress, ctx.awr)
+    weights = awr_frame_weights(name, progress, ctx.awr, ctx.meta)
     return IndexedWeights(name, progress["index"].to_numpy(), weights, ctx.device)
+
+
+def make_awr_state(ctx: WeightingContext) -> SampleWeighter:
+    return make_awr(ctx, "awr_state")
 
 
 def make_awr_trajectory(ctx: WeightingContext) -> SampleWeighter:
@@ -280,6 +362,7 @@ class Weighting:
 
 WEIGHTINGS: dict[str, Weighting] = {
     "awr": Weighting(make_awr),
+    "awr_state": Weighting(make_awr_state),
     "awr_trajectory": Weighting(make_awr_trajectory),
     "bc": Weighting(make_uniform),
     "filtered_bc": Weighting(make_uniform, successes_only=True),

@@ -52,6 +52,9 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
     assert "SMD>=10x_pixel" in report["goals_met"]
     ceiling = saved["oracle_state_ceiling"]
     assert ceiling["features"] == ["observation.state"] and ceiling["SC"] > 0.9
+    # failures are scored by the same construction: 2 per task, compared with sim.progress
+    assert ceiling["n_failure"] == 4 and -1 <= ceiling["GT_spearman_failure"] <= 1
+    assert ceiling["GT_spearman_success"] > 0.9
     assert (tmp_path / "results" / "progress_curves.png").stat().st_size > 1000
     assert "| world_model |" in (tmp_path / "results" / "progress.md").read_text()
 

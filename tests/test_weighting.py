@@ -19,6 +19,7 @@ from srpo_lerobot.weighting import (
     effective_sample_size,
     get_weighting,
     load_progress,
+    state_partition,
 )
 
 LENGTHS = (5, 7)  # two episodes
@@ -112,6 +113,67 @@ def test_awr_trajectory_gives_every_step_its_episodes_standardised_final_progres
     np.testing.assert_allclose(weights.numpy(), expected, rtol=1e-6)
 
 
+def test_state_partition_is_each_states_mean_weight_over_neighbouring_episodes():
+    """Two episodes pass through states 0..1 with weight 4; a third stalls at state 0.5 for ten
+    frames with weight 0.5. Its own frames never set its baseline (own episode excluded), so the
+    stall is divided by the successes' weight there and the passing frames rise above 1."""
+    passing = np.linspace(0.0, 1.0, 5)
+    features = np.concatenate([passing, passing, np.full(10, 0.5)])[:, None]
+    episode_index = np.repeat([0, 1, 2], [5, 5, 10])
+    weights = np.where(episode_index == 2, 0.5, 4.0)
+    partition = state_partition(weights, features, episode_index, neighbours=2)
+    z_at_half = (4.0 + 4.0 + 0.5) / 3  # every frame at state 0.5: own weight + the two others'
+    np.testing.assert_allclose(partition[episode_index == 2], z_at_half)
+    np.testing.assert_allclose(partition[[2, 7]], z_at_half)
+    normalised = weights / partition
+    assert normalised[episode_index == 2].max() < 0.2 < 1.4 < normalised[[2, 7]].min()
+
+
+@given(
+    st.lists(st.integers(1, 6), min_size=1, max_size=5),
+    st.floats(0.1, 10),
+    st.integers(1, 4),
+)
+def test_state_partition_of_equal_weights_leaves_bc(lengths, weight, neighbours):
+    """No contrast between actions (equal weights) -> awr_state weights are all 1, as in BC."""
+    episode_index = np.repeat(np.arange(len(lengths)), lengths)
+    features = np.random.default_rng(len(lengths)).normal(size=(len(episode_index), 3))
+    weights = np.full(len(episode_index), weight)
+    partition = state_partition(weights, features, episode_index, neighbours)
+    np.testing.assert_allclose(weights / partition, 1.0, rtol=1e-9)
+
+
+def write_state_data(root: Path, states: np.ndarray) -> None:
+    """A data parquet file with `index` and `observation.state`, rows out of index order."""
+    folder = root / "data" / "chunk-000"
+    folder.mkdir(parents=True)
+    table = pd.DataFrame({"index": np.arange(len(states)), "observation.state": list(states)})
+    table.iloc[::-1].to_parquet(folder / "file-000.parquet")
+
+
+def test_awr_state_divides_awr_weights_by_the_state_partition(tmp_path):
+    advantage = np.linspace(-2, 2, sum(LENGTHS))
+    progress_table(advantage).to_parquet(tmp_path / "srpo_progress.parquet")
+    states = np.random.default_rng(0).normal(size=(sum(LENGTHS), 2)).astype(np.float32)
+    write_state_data(tmp_path, states)
+    meta = fake_meta(tmp_path)
+    meta.features = {"observation.state": {"shape": [2]}}
+    weighter = get_weighting("awr_state").make(context(tmp_path, meta=meta))
+    weights, _ = weighter.compute_batch_weights({"index": torch.arange(sum(LENGTHS))})
+    unclipped = np.exp(advantage)
+    standardised = (states - states.mean(0)) / states.std(0)
+    partition = state_partition(unclipped, standardised, np.repeat([0, 1], LENGTHS), 20)
+    np.testing.assert_allclose(weights.numpy(), np.minimum(unclipped / partition, 20), rtol=1e-5)
+
+
+def test_awr_state_without_observation_state_says_to_use_awr(tmp_path):
+    progress_table(np.zeros(sum(LENGTHS))).to_parquet(tmp_path / "srpo_progress.parquet")
+    meta = fake_meta(tmp_path)
+    meta.features = {"observation.images.front": {"shape": [3, 8, 8]}}
+    with pytest.raises(ValueError, match=r"observation\.state.*--weighting=awr"):
+        get_weighting("awr_state").make(context(tmp_path, meta=meta))
+
+
 def test_bc_weights_every_frame_equally_without_a_progress_file(tmp_path):
     weighter = get_weighting("bc").make(context(tmp_path))
     weights, _ = weighter.compute_batch_weights({"index": torch.arange(12)})
@@ -129,7 +191,7 @@ def test_rabc_is_lerobots_thresholded_progress_delta(tmp_path):
 
 
 def test_missing_progress_file_says_to_run_srpo_score(tmp_path):
-    for name in ("awr", "awr_trajectory", "rabc"):
+    for name in ("awr", "awr_state", "awr_trajectory", "rabc"):
         with pytest.raises(ProgressFileError, match="srpo-score"):
             get_weighting(name).make(context(tmp_path))
 
@@ -152,7 +214,7 @@ def test_progress_file_from_another_dataset_is_refused(tmp_path, corrupt):
 
 
 def test_unknown_weighting_lists_known_ones():
-    with pytest.raises(ValueError, match="awr, awr_trajectory, bc, filtered_bc, rabc"):
+    with pytest.raises(ValueError, match="awr, awr_state, awr_trajectory, bc, filtered_bc, rabc"):
         get_weighting("ppo")
 
 
@@ -161,3 +223,5 @@ def test_awr_config_rejects_non_positive_temperature():
         AWRConfig(beta=0.0)
     with pytest.raises(ValueError, match=r"--awr\.trajectory_beta must be > 0"):
         AWRConfig(trajectory_beta=-1.0)
+    with pytest.raises(ValueError, match=r"--awr\.state_neighbours must be >= 1"):
+        AWRConfig(state_neighbours=0)
