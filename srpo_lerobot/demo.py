@@ -44,8 +44,9 @@ class DemoConfig:
     policy_recipe: Path = REPO / "policies" / "act_state_bench.yaml"
     task: str = "put_apple"
     # Weightings trained and compared, in report order (bc is the baseline AWR must beat):
-    # AWR on each episode's SRPO reward, AWR on the per-step progress increments, plain BC.
-    arms: list[str] = field(default_factory=lambda: ["awr_trajectory", "awr", "bc"])
+    # AWR on the per-step progress increments with each state's partition Z(s), the same without
+    # it (the paper's formula), plain BC.
+    arms: list[str] = field(default_factory=lambda: ["awr_state", "awr", "bc"])
     eval_episodes: int = 50
     # Encoder fitted inside srpo-score (the embedded world model by default).
     encoder: str = "world_model"

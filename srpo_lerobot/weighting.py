@@ -308,11 +308,14 @@ def awr_frame_weights(
         # exp(A / beta) unclipped (clipping before dividing by Z(s) would cap the contrast within
         # a state); the exponent is capped only so that sums of weights stay finite
         unclipped = np.exp(np.minimum(step_advantages(progress) / awr.beta, 50.0))
+        features = state_features(meta)
+        if len(features) != len(progress):
+            raise ValueError(
+                f"awr_state: the data files at {meta.root} hold {len(features)} frames, the "
+                f"episode table {len(progress)}; the dataset is inconsistent (re-record it)"
+            )
         partition = state_partition(
-            unclipped,
-            state_features(meta),
-            progress["episode_index"].to_numpy(),
-            awr.state_neighbours,
+            unclipped, features, progress["episode_index"].to_numpy(), awr.state_neighbours
         )
         return np.minimum(unclipped / partition, awr.max_weight)
     return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)

@@ -78,7 +78,7 @@ def test_plan_runs_every_command_of_the_pipeline_with_the_seed(tmp_path: Path) -
     ]
     assert all("--seed=7" in s.argv for s in stages)
     weightings = [a for s in stages for a in s.argv if a.startswith("--weighting=")]
-    assert weightings == ["--weighting=awr_trajectory", "--weighting=awr", "--weighting=bc"]
+    assert weightings == ["--weighting=awr_state", "--weighting=awr", "--weighting=bc"]
     for stage in stages:
         assert all(name in {s.name for s in stages} for name in stage.inputs)
 
