@@ -2,8 +2,9 @@
 
 Registry `WEIGHTINGS`: `awr` (SRPO advantages, one-step AWR), `awr_state` (the same weights
 divided by each state's partition Z(s), estimated from neighbouring episodes), `awr_trajectory`
-(AWR on each episode's SRPO reward, the online stage's reward used offline), `bc` (all frames, weight 1),
-`filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for comparison).
+(AWR on each episode's SRPO reward, the online stage's reward used offline), `bc` (all frames,
+weight 1), `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for
+comparison).
 Every weighter implements LeRobot's `SampleWeighter` interface, so the trainer treats them alike.
 """
 
