@@ -39,11 +39,9 @@ from srpo_lerobot.progress import (
     FailureScale,
     causal_prefix_embeddings,
     distances,
-    failure_progress,
-    failure_progress_episode_max,
     success_progress,
 )
-from srpo_lerobot.score import ProgressConfig, ScoreConfig, score_dataset
+from srpo_lerobot.score import ProgressConfig, ScoreConfig, failure_curve, score_dataset
 
 logger = logging.getLogger(__name__)
 
@@ -193,11 +191,7 @@ def oracle_state_ceiling(reader: EpisodeReader, episodes: list[int], cfg: Progre
                 success_truths.append(truth)
                 continue
             to_success = distances(prefix, centres)
-            failure_curves.append(
-                failure_progress_episode_max(to_success)
-                if cfg.failure_reward == "episode_max"
-                else failure_progress(to_success, scale, cfg.alpha)
-            )
+            failure_curves.append(failure_curve(to_success, scale, cfg))
             failure_truths.append(truth)
     ceiling = {
         "features": keys,

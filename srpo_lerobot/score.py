@@ -125,6 +125,13 @@ def prefix_embeddings(encoder: Encoder, frames: np.ndarray, cfg: ProgressConfig)
     ).astype(np.float64)
 
 
+def failure_curve(to_success: np.ndarray, scale: FailureScale, cfg: ProgressConfig) -> np.ndarray:
+    """A failure's progress from its steps' distances to the nearest success centre."""
+    if cfg.failure_reward == "episode_max":
+        return failure_progress_episode_max(to_success)
+    return failure_progress(to_success, scale, cfg.alpha)
+
+
 def _problem(episode: Episode, embeddings: np.ndarray | None) -> str | None:
     if episode.length == 0 or episode.frames is None or len(episode.frames) == 0:
         return "empty episode"
@@ -286,10 +293,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
         r["centre_distance"] = to_success
         if r["success"]:
             continue
-        if cfg.progress.failure_reward == "episode_max":
-            r["progress"] = failure_progress_episode_max(to_success)
-        else:
-            r["progress"] = failure_progress(to_success, scales[task], cfg.progress.alpha)
+        r["progress"] = failure_curve(to_success, scales[task], cfg.progress)
     encode_seconds = time.perf_counter() - encode_began
 
     moments = BinnedDeltaMoments(cfg.advantage.time_bins)
