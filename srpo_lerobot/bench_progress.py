@@ -42,6 +42,7 @@ from srpo_lerobot.progress import (
     success_progress,
 )
 from srpo_lerobot.score import ProgressConfig, ScoreConfig, failure_curve, score_dataset
+from srpo_lerobot.weighting import dataset_frames, state_features, state_keys
 
 logger = logging.getLogger(__name__)
 
@@ -159,22 +160,12 @@ def oracle_state_ceiling(reader: EpisodeReader, episodes: list[int], cfg: Progre
     be on these trajectories, and how well its failure curves can follow the sim's stages, with
     perfect features.
     """
-    import pandas as pd
-
-    keys = [
-        k
-        for k in ("observation.state", "observation.environment_state")
-        if k in reader.meta.features
-    ]
-    data = pd.read_parquet(reader.root / "data", columns=["episode_index", *keys])
-    state = np.hstack([np.stack(data[k].to_numpy()) for k in keys]).astype(np.float64)
-    state = (state - state.mean(axis=0)) / (state.std(axis=0) + 1e-6)
+    state = state_features(reader.meta)
+    _, episode_of_row = dataset_frames(reader.meta)  # rows in `index` order, as state's
     by_task: dict[str, list[tuple[bool, np.ndarray, np.ndarray | None]]] = {}
     for ep_idx in episodes:
         episode = reader.read(ep_idx, decode=False)
-        prefix = causal_prefix_embeddings(
-            state[(data["episode_index"] == ep_idx).to_numpy()], "mean"
-        )
+        prefix = causal_prefix_embeddings(state[episode_of_row == ep_idx], "mean")
         by_task.setdefault(episode.task, []).append((episode.success, prefix, episode.ground_truth))
     success_curves, success_truths, failure_curves, failure_truths = [], [], [], []
     for eps in by_task.values():
@@ -194,7 +185,7 @@ def oracle_state_ceiling(reader: EpisodeReader, episodes: list[int], cfg: Progre
             failure_curves.append(failure_curve(to_success, scale, cfg))
             failure_truths.append(truth)
     ceiling = {
-        "features": keys,
+        "features": state_keys(reader.meta),
         "SC": temporal_correlation(success_curves),
         "Mono": monotonicity(success_curves),
         "n_success": len(success_curves),

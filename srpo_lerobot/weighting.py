@@ -244,15 +244,15 @@ def trajectory_advantages(progress: pd.DataFrame) -> np.ndarray:
 STATE_FEATURES = ("observation.state", "observation.environment_state")
 
 
+def state_keys(meta: LeRobotDatasetMetadata) -> list[str]:
+    """The STATE_FEATURES the dataset records."""
+    return [k for k in STATE_FEATURES if k in meta.features]
+
+
 def state_features(meta: LeRobotDatasetMetadata) -> np.ndarray:
     """Every frame's observation.state (+ observation.environment_state), sorted by `index` and
     standardised per dimension: the space in which awr_state looks for neighbouring states."""
-    keys = [k for k in STATE_FEATURES if k in meta.features]
-    if STATE_FEATURES[0] not in keys:
-        raise ValueError(
-            f"--weighting=awr_state needs an `{STATE_FEATURES[0]}` feature, which the dataset at "
-            f"{meta.root} lacks; use --weighting=awr."
-        )
+    keys = state_keys(meta)
     files = sorted(Path(meta.root).glob("data/*/*.parquet"))
     table = pd.concat(pd.read_parquet(f, columns=["index", *keys]) for f in files)
     table = table.sort_values("index", kind="stable")
@@ -309,6 +309,11 @@ def awr_frame_weights(
         # exp(A / beta) unclipped (clipping before dividing by Z(s) would cap the contrast within
         # a state); the exponent is capped only so that sums of weights stay finite
         unclipped = np.exp(np.minimum(step_advantages(progress) / awr.beta, 50.0))
+        if STATE_FEATURES[0] not in meta.features:
+            raise ValueError(
+                f"--weighting=awr_state needs an `{STATE_FEATURES[0]}` feature, which the dataset "
+                f"at {meta.root} lacks; use --weighting=awr."
+            )
         features = state_features(meta)
         if len(features) != len(progress):
             raise ValueError(
