@@ -258,6 +258,12 @@ def state_features(meta: LeRobotDatasetMetadata) -> np.ndarray:
     table = table.sort_values("index", kind="stable")
     features = np.concatenate([np.stack(table[k].to_numpy()) for k in keys], axis=1)
     features = features.astype(np.float64)
+    bad = ~np.isfinite(features).all(axis=1)
+    if bad.any():
+        raise ValueError(
+            f"{int(bad.sum())} frames of the dataset at {meta.root} have non-finite {keys} "
+            f"(first: index {int(table['index'].to_numpy()[bad][0])}); re-record those episodes"
+        )
     return (features - features.mean(0)) / np.maximum(features.std(0), 1e-6)
 
 

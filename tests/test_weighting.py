@@ -166,6 +166,17 @@ def test_awr_state_divides_awr_weights_by_the_state_partition(tmp_path):
     np.testing.assert_allclose(weights.numpy(), np.minimum(unclipped / partition, 20), rtol=1e-5)
 
 
+def test_awr_state_refuses_non_finite_states_naming_the_frame(tmp_path):
+    progress_table(np.zeros(sum(LENGTHS))).to_parquet(tmp_path / "srpo_progress.parquet")
+    states = np.zeros((sum(LENGTHS), 2), dtype=np.float32)
+    states[7, 1] = np.nan
+    write_state_data(tmp_path, states)
+    meta = fake_meta(tmp_path)
+    meta.features = {"observation.state": {"shape": [2]}}
+    with pytest.raises(ValueError, match=r"1 frames .* non-finite .*index 7"):
+        get_weighting("awr_state").make(context(tmp_path, meta=meta))
+
+
 def test_awr_state_without_observation_state_says_to_use_awr(tmp_path):
     progress_table(np.zeros(sum(LENGTHS))).to_parquet(tmp_path / "srpo_progress.parquet")
     meta = fake_meta(tmp_path)
