@@ -76,6 +76,8 @@ class OnlineBenchConfig:
     # starts near the paper's one-shot success (48.9 %).
     temperature: float = 0.4
     epochs: int = 2
+    # srpo-online's --loss_mean for every method (token: DAPO's token mean; rollout: GRPO's).
+    loss_mean: str = "token"
     # Which methods to run (e.g. one per process, side by side; a later run with all merges).
     methods: list[str] = field(default_factory=lambda: list(METHODS))
     # srpo-online seeds (rollout sampling, minibatch order) per method, all from the same one-shot
@@ -241,6 +243,7 @@ def run_method(
         failure_scale=failure_scale,
         temperature=cfg.temperature,
         epochs=cfg.epochs,
+        loss_mean=cfg.loss_mean,
         encoder=WorldModelConfig(path=str(encoder)),
         num_workers=cfg.num_workers,
         resume=(out / "online_config.json").is_file(),

@@ -4,7 +4,8 @@ A group is the G rollouts from one initial state. Advantages are rewards standar
 their group; groups whose success rate lies outside a band carry (almost) no signal and are
 skipped. The policy loss is PPO's clipped surrogate per action token with an asymmetric clip
 range (DAPO's "clip-higher": 0.2 below, 0.28 above) plus beta * KL(pi || pi_ref) computed exactly
-from the token distributions.
+from the token distributions. Token masks may carry weights (`token_weights`): every executed token
+alike (DAPO's token mean) or every rollout alike (GRPO's per-sequence mean).
 """
 
 from __future__ import annotations
@@ -44,10 +45,29 @@ def groups_in_success_band(
     return keep
 
 
+LOSS_MEANS = ("token", "rollout")
+
+
+def token_weights(executed_tokens: np.ndarray, loss_mean: str = "token") -> np.ndarray:
+    """Weight (N,) of each token of each of N rollouts, from their executed token counts (N,).
+
+    `token`: 1 for every token, so a 200-step failure weighs 5x a 40-step success; `rollout`:
+    1 / (the rollout's tokens), so each rollout's tokens sum to 1 whatever its length.
+    """
+    if loss_mean not in LOSS_MEANS:
+        raise ValueError(f"Unknown loss mean {loss_mean!r}; choose one of {LOSS_MEANS}")
+    executed_tokens = np.asarray(executed_tokens, dtype=np.float64)
+    if np.any(executed_tokens < 1):
+        raise ValueError("every rollout needs at least one executed token")
+    if loss_mean == "token":
+        return np.ones_like(executed_tokens)
+    return 1.0 / executed_tokens
+
+
 def masked_mean(values: Tensor, mask: Tensor) -> Tensor:
-    """Mean of `values` over the entries where `mask` is true."""
+    """Mean of `values` over the entries where `mask` is true (or weighted by a float mask)."""
     mask = mask.to(values.dtype)
-    return (values * mask).sum() / mask.sum().clamp_min(1.0)
+    return (values * mask).sum() / mask.sum().clamp_min(torch.finfo(values.dtype).tiny)
 
 
 def clipped_surrogate(

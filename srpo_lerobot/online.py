@@ -40,10 +40,12 @@ from srpo_lerobot.clusters import ClusterConfig
 from srpo_lerobot.encoders import EncoderConfig, make_encoder
 from srpo_lerobot.encoders.world_model import WorldModelConfig
 from srpo_lerobot.grpo import (
+    LOSS_MEANS,
     categorical_kl,
     clipped_surrogate,
     group_advantages,
     groups_in_success_band,
+    token_weights,
 )
 from srpo_lerobot.metrics import spearman
 from srpo_lerobot.rollouts import (
@@ -106,6 +108,9 @@ class OnlineConfig:
     clip_high: float = 0.28
     # Weight of KL(pi || pi_ref) to the frozen starting policy.
     kl_coef: float = 0.01
+    # How the loss averages over the kept rollouts' action tokens: `token` (every executed token
+    # alike, DAPO) or `rollout` (each rollout alike, GRPO's per-sequence mean), see grpo.token_weights.
+    loss_mean: str = "token"
     lr: float = 1e-4
     epochs: int = 1
     # Policy decisions (observation + action chunk) per gradient step.
@@ -149,6 +154,8 @@ class OnlineConfig:
             )
         if self.reward not in REWARDS:
             raise ValueError(f"--reward={self.reward!r} is not one of {REWARDS}")
+        if self.loss_mean not in LOSS_MEANS:
+            raise ValueError(f"--loss_mean={self.loss_mean!r} is not one of {LOSS_MEANS}")
         if self.failure_scale not in FAILURE_SCALES:
             raise ValueError(
                 f"--failure_scale={self.failure_scale!r} is not one of {FAILURE_SCALES}"
@@ -285,24 +292,31 @@ class DecisionBatch:
     tasks: list[str]
     tokens: torch.Tensor  # (M, chunk, dim)
     old_log_probs: torch.Tensor  # (M, chunk, dim)
-    mask: torch.Tensor  # (M, chunk, dim): tokens of executed actions
+    # (M, chunk, dim): weights of the tokens of executed actions (0 for the rest of the chunk)
+    mask: torch.Tensor
     advantages: torch.Tensor  # (M, 1, 1)
 
     def __len__(self) -> int:
         return len(self.tokens)
 
     @classmethod
-    def gather(cls, rollouts: list[Rollout], advantages: np.ndarray) -> "DecisionBatch":
+    def gather(
+        cls, rollouts: list[Rollout], advantages: np.ndarray, loss_mean: str = "token"
+    ) -> "DecisionBatch":
         tokens = torch.from_numpy(np.concatenate([r.tokens for r in rollouts]))
-        chunk = tokens.shape[1]
+        chunk, action_dim = tokens.shape[1:]
         executed = torch.from_numpy(np.concatenate([r.executed for r in rollouts]))
         step_mask = torch.arange(chunk)[None, :] < executed[:, None]
-        per_decision = np.concatenate(
-            [
-                np.full(len(r.tokens), a, dtype=np.float32)
-                for r, a in zip(rollouts, advantages, strict=True)
-            ]
-        )
+        weights = token_weights([r.executed.sum() * action_dim for r in rollouts], loss_mean)
+
+        def per_decision(values) -> np.ndarray:
+            return np.concatenate(
+                [
+                    np.full(len(r.tokens), v, dtype=np.float32)
+                    for r, v in zip(rollouts, values, strict=True)
+                ]
+            )
+
         return cls(
             pixels={c: np.concatenate([r.pixels[c] for r in rollouts]) for c in CAMERAS},
             observations={
@@ -311,8 +325,10 @@ class DecisionBatch:
             tasks=[r.task_description for r in rollouts for _ in range(len(r.tokens))],
             tokens=tokens,
             old_log_probs=torch.from_numpy(np.concatenate([r.log_probs for r in rollouts])),
-            mask=step_mask[..., None].expand_as(tokens),
-            advantages=torch.from_numpy(per_decision)[:, None, None],
+            mask=(step_mask[..., None] * torch.from_numpy(per_decision(weights))[:, None, None])
+            .expand(tokens.shape)
+            .contiguous(),
+            advantages=torch.from_numpy(per_decision(advantages))[:, None, None],
         )
 
     def select(self, index: torch.Tensor) -> tuple[dict, dict[str, torch.Tensor]]:
@@ -509,7 +525,7 @@ def run_round(
     began = time.perf_counter()
     if kept.any():
         decisions = DecisionBatch.gather(
-            [r for r, k in zip(rollouts, kept, strict=True) if k], advantages[kept]
+            [r for r, k in zip(rollouts, kept, strict=True) if k], advantages[kept], cfg.loss_mean
         )
         update = update_policy(
             cfg, policy, reference, preprocessor, optimizer, decisions, round_index

@@ -91,6 +91,21 @@ def test_rollouts_do_not_depend_on_the_number_of_workers(checkpoint):
         assert np.array_equal(a.tokens, b.tokens) and np.array_equal(a.video, b.video)
 
 
+def test_rollout_loss_mean_gives_each_rollout_the_same_total_weight(checkpoint):
+    _, _, rollouts = run_plans(checkpoint, group_plans(2))
+    rollouts[1] = replace(
+        rollouts[1], executed=np.minimum(rollouts[1].executed, 1)
+    )  # a shorter second rollout: 1 action executed per decision
+    first = len(rollouts[0].tokens)
+    by_token = DecisionBatch.gather(rollouts, np.array([1.0, -1.0]))
+    by_rollout = DecisionBatch.gather(rollouts, np.array([1.0, -1.0]), loss_mean="rollout")
+    assert by_token.mask[:first].sum() > by_token.mask[first:].sum()
+    torch.testing.assert_close(by_rollout.mask[:first].sum(), torch.tensor(1.0))
+    torch.testing.assert_close(by_rollout.mask[first:].sum(), torch.tensor(1.0))
+    # the same tokens count (executed actions only), only their weights differ
+    torch.testing.assert_close(by_token.mask > 0, by_rollout.mask > 0)
+
+
 def test_update_moves_log_probs_along_the_advantages(checkpoint, tmp_path):
     policy, pre, rollouts = run_plans(checkpoint, group_plans(2))
     reference, _, _ = load_policy(checkpoint)
@@ -166,3 +181,5 @@ def test_bad_input_is_refused_with_a_clear_error(checkpoint, tmp_path):
         run_online(replace(cfg, resume=True, rounds=2, group_size=3))
     with pytest.raises(ValueError, match="reward"):
         online_config(checkpoint, tmp_path / "x", reward="dense").validate()
+    with pytest.raises(ValueError, match=r"--loss_mean='sequence' is not one of"):
+        online_config(checkpoint, tmp_path / "x", loss_mean="sequence").validate()

@@ -13,6 +13,7 @@ from srpo_lerobot.grpo import (
     clipped_surrogate,
     group_advantages,
     groups_in_success_band,
+    token_weights,
 )
 from srpo_lerobot.progress import FailureScale, distances, failure_progress
 from srpo_lerobot.trajectory_rewards import trajectory_rewards
@@ -122,6 +123,26 @@ def test_clipped_surrogate_clips_asymmetrically():
     loss, _ = clipped_surrogate(new, old, torch.ones(4), torch.tensor([1, 1, 1, 0]).bool())
     loss.backward()
     assert new.grad[3] == 0 and new.grad[0] != 0
+
+
+def test_rollout_loss_mean_weighs_a_long_failure_like_a_short_success():
+    """One 1-token success (A = +1) and one 4-token failure (A = -1) at ratio 1: the token mean is
+    dominated by the failure; the rollout mean weighs the two alike and cancels to 0."""
+    lengths = np.array([1, 4])
+    advantages = torch.tensor([1.0, -1.0, -1.0, -1.0, -1.0])
+    zeros = torch.zeros(5)
+
+    def loss(loss_mean: str) -> float:
+        w = torch.from_numpy(np.repeat(token_weights(lengths, loss_mean), lengths))
+        return clipped_surrogate(zeros, zeros, advantages, w)[0].item()
+
+    assert loss("token") == pytest.approx(0.6)  # -(1 - 4) / 5
+    assert loss("rollout") == pytest.approx(0.0)
+    np.testing.assert_allclose(token_weights(lengths, "rollout"), [1.0, 0.25])
+    with pytest.raises(ValueError, match="Unknown loss mean"):
+        token_weights(lengths, "sequence")
+    with pytest.raises(ValueError, match="at least one executed token"):
+        token_weights(np.array([3, 0]), "rollout")
 
 
 def test_categorical_kl_is_exact_and_zero_for_identical_policies():
