@@ -76,8 +76,8 @@ class OnlineBenchConfig:
     # starts near the paper's one-shot success (48.9 %).
     temperature: float = 0.4
     epochs: int = 2
-    # srpo-online's --loss_mean for every method (token: DAPO's token mean; rollout: GRPO's).
-    loss_mean: str = "token"
+    # srpo-online's --loss_mean for every method (rollout: GRPO's per-rollout mean; token: DAPO's).
+    loss_mean: str = "rollout"
     # Which methods to run (e.g. one per process, side by side; a later run with all merges).
     methods: list[str] = field(default_factory=lambda: list(METHODS))
     # srpo-online seeds (rollout sampling, minibatch order) per method, all from the same one-shot

@@ -11,7 +11,8 @@ successes 1.0, failures alpha * sigmoid(z) from their distance to the batch's su
 (the progress model's encoder and clustering; binary for a task with no success that round);
 (3) advantages standardised within each group, groups outside the success band skipped; (4)
 --epochs passes of the clipped surrogate (asymmetric clip) + kl_coef * KL to the frozen starting
-policy over the kept rollouts' executed action tokens; (5) a checkpoint and a log entry
+policy over the kept rollouts' executed action tokens, each rollout weighing alike
+(--loss_mean); (5) a checkpoint and a log entry
 (OUT/rounds/round_NNNN, the newest --keep_rounds of them kept; OUT/rounds/last; OUT/log.json).
 Round r samples with the policy of round r - 1 and every seed derives from (--seed, round,
 group, sample): a resumed run equals an uninterrupted one.
@@ -108,9 +109,11 @@ class OnlineConfig:
     clip_high: float = 0.28
     # Weight of KL(pi || pi_ref) to the frozen starting policy.
     kl_coef: float = 0.01
-    # How the loss averages over the kept rollouts' action tokens: `token` (every executed token
-    # alike, DAPO) or `rollout` (each rollout alike, GRPO's per-sequence mean), see grpo.token_weights.
-    loss_mean: str = "token"
+    # How the loss averages over the kept rollouts' action tokens: `rollout` (each rollout alike,
+    # GRPO's per-sequence mean) or `token` (every executed token alike, DAPO), see
+    # grpo.token_weights. Token means let the 200-step failures outweigh the short successes: on
+    # put_apple GRPO reached 90 % on 1 of 3 seeds with it, on 3 of 3 with `rollout` (README).
+    loss_mean: str = "rollout"
     lr: float = 1e-4
     epochs: int = 1
     # Policy decisions (observation + action chunk) per gradient step.
@@ -301,7 +304,7 @@ class DecisionBatch:
 
     @classmethod
     def gather(
-        cls, rollouts: list[Rollout], advantages: np.ndarray, loss_mean: str = "token"
+        cls, rollouts: list[Rollout], advantages: np.ndarray, loss_mean: str = "rollout"
     ) -> "DecisionBatch":
         tokens = torch.from_numpy(np.concatenate([r.tokens for r in rollouts]))
         chunk, action_dim = tokens.shape[1:]

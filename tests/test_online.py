@@ -97,8 +97,8 @@ def test_rollout_loss_mean_gives_each_rollout_the_same_total_weight(checkpoint):
         rollouts[1], executed=np.minimum(rollouts[1].executed, 1)
     )  # a shorter second rollout: 1 action executed per decision
     first = len(rollouts[0].tokens)
-    by_token = DecisionBatch.gather(rollouts, np.array([1.0, -1.0]))
-    by_rollout = DecisionBatch.gather(rollouts, np.array([1.0, -1.0]), loss_mean="rollout")
+    by_token = DecisionBatch.gather(rollouts, np.array([1.0, -1.0]), loss_mean="token")
+    by_rollout = DecisionBatch.gather(rollouts, np.array([1.0, -1.0]))
     assert by_token.mask[:first].sum() > by_token.mask[first:].sum()
     torch.testing.assert_close(by_rollout.mask[:first].sum(), torch.tensor(1.0))
     torch.testing.assert_close(by_rollout.mask[first:].sum(), torch.tensor(1.0))
