@@ -48,7 +48,7 @@ def groups_in_success_band(
 LOSS_MEANS = ("token", "rollout")
 
 
-def token_weights(executed_tokens: np.ndarray, loss_mean: str = "token") -> np.ndarray:
+def token_weights(executed_tokens: np.ndarray, loss_mean: str) -> np.ndarray:
     """Weight (N,) of each token of each of N rollouts, from their executed token counts (N,).
 
     `token`: 1 for every token, so a 200-step failure weighs 5x a 40-step success; `rollout`:
