@@ -161,7 +161,7 @@ def oracle_state_ceiling(reader: EpisodeReader, episodes: list[int], cfg: Progre
     perfect features.
     """
     state = state_features(reader.meta)
-    _, episode_of_row = dataset_frames(reader.meta)  # rows in `index` order, as state's
+    _, episode_of_row = dataset_frames(reader.meta)  # state's rows, in `index` order
     by_task: dict[str, list[tuple[bool, np.ndarray, np.ndarray | None]]] = {}
     for ep_idx in episodes:
         episode = reader.read(ep_idx, decode=False)

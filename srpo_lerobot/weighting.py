@@ -251,11 +251,20 @@ def state_keys(meta: LeRobotDatasetMetadata) -> list[str]:
 
 def state_features(meta: LeRobotDatasetMetadata) -> np.ndarray:
     """Every frame's observation.state (+ observation.environment_state), sorted by `index` and
-    standardised per dimension: the space in which awr_state looks for neighbouring states."""
+    standardised per dimension: the space in which awr_state looks for neighbouring states.
+    Rows line up with `dataset_frames(meta)` (checked)."""
     keys = state_keys(meta)
+    if not keys:
+        raise ValueError(f"The dataset at {meta.root} records none of {list(STATE_FEATURES)}")
     files = sorted(Path(meta.root).glob("data/*/*.parquet"))
     table = pd.concat(pd.read_parquet(f, columns=["index", *keys]) for f in files)
     table = table.sort_values("index", kind="stable")
+    frames = len(dataset_frames(meta)[0])
+    if len(table) != frames:
+        raise ValueError(
+            f"The data files at {meta.root} hold {len(table)} frames, the episode table "
+            f"{frames}; the dataset is inconsistent (re-record it)"
+        )
     features = np.concatenate([np.stack(table[k].to_numpy()) for k in keys], axis=1)
     features = features.astype(np.float64)
     bad = ~np.isfinite(features).all(axis=1)
@@ -320,14 +329,11 @@ def awr_frame_weights(
                 f"--weighting=awr_state needs an `{STATE_FEATURES[0]}` feature, which the dataset "
                 f"at {meta.root} lacks; use --weighting=awr."
             )
-        features = state_features(meta)
-        if len(features) != len(progress):
-            raise ValueError(
-                f"awr_state: the data files at {meta.root} hold {len(features)} frames, the "
-                f"episode table {len(progress)}; the dataset is inconsistent (re-record it)"
-            )
         partition = state_partition(
-            unclipped, features, progress["episode_index"].to_numpy(), awr.state_neighbours
+            unclipped,
+            state_features(meta),
+            progress["episode_index"].to_numpy(),
+            awr.state_neighbours,
         )
         return np.minimum(unclipped / partition, awr.max_weight)
     return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)

@@ -203,7 +203,11 @@ def test_benchmark_summary_and_plot_from_a_round_log(tmp_path):
 
 @pytest.mark.parametrize(
     "flag, message",
-    [("--online_seeds=[0,0]", "distinct seeds"), ("--methods=[ppo]", "unknown")],
+    [
+        ("--online_seeds=[0,0]", "distinct seeds"),
+        ("--methods=[ppo]", "unknown"),
+        ("--loss_mean=sequence", "--loss_mean='sequence' is not one of"),
+    ],
 )
 def test_benchmark_refuses_bad_methods_and_seeds_before_running(
     monkeypatch, tmp_path, flag, message

@@ -19,6 +19,7 @@ from srpo_lerobot.weighting import (
     effective_sample_size,
     get_weighting,
     load_progress,
+    state_features,
     state_partition,
 )
 
@@ -175,6 +176,17 @@ def test_awr_state_refuses_non_finite_states_naming_the_frame(tmp_path):
     meta.features = {"observation.state": {"shape": [2]}}
     with pytest.raises(ValueError, match=r"1 frames .* non-finite .*index 7"):
         get_weighting("awr_state").make(context(tmp_path, meta=meta))
+
+
+def test_state_features_refuse_data_files_that_disagree_with_the_episode_table(tmp_path):
+    write_state_data(tmp_path, np.zeros((sum(LENGTHS) - 1, 2), dtype=np.float32))
+    meta = fake_meta(tmp_path)
+    meta.features = {"observation.state": {"shape": [2]}}
+    with pytest.raises(ValueError, match=rf"hold {sum(LENGTHS) - 1} frames, the episode table"):
+        state_features(meta)
+    meta.features = {}
+    with pytest.raises(ValueError, match="records none of"):
+        state_features(meta)
 
 
 def test_awr_state_without_observation_state_says_to_use_awr(tmp_path):
