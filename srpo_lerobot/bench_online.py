@@ -32,7 +32,7 @@ from srpo_lerobot.bench import run_cli
 from srpo_lerobot.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
-from srpo_lerobot.grpo import LOSS_MEANS
+from srpo_lerobot.grpo import check_loss_mean_flag
 from srpo_lerobot.online import LOG_FILE, OnlineConfig, run_online
 from srpo_lerobot.plots import plot_success_by_round
 
@@ -267,8 +267,7 @@ def main(cfg: OnlineBenchConfig) -> None:
         raise ValueError(
             f"--online_seeds={cfg.online_seeds} needs one or more distinct seeds, e.g. '[0,1,2]'"
         )
-    if cfg.loss_mean not in LOSS_MEANS:
-        raise ValueError(f"--loss_mean={cfg.loss_mean!r} is not one of {LOSS_MEANS}")
+    check_loss_mean_flag(cfg.loss_mean)
     if cfg.window_rounds < 1:
         raise ValueError(f"--window_rounds={cfg.window_rounds} must be >= 1")
     results: dict = {}

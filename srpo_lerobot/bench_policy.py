@@ -8,8 +8,9 @@ model, fitted on the dataset's own frames, no labels); (3) for every arm (awr, a
 awr_trajectory, bc, filtered_bc) and training seed, train the recipe's policy with srpo-train
 and (4) evaluate it with srpo-eval on the same evaluation seeds for every arm. Every stage
 skips what is on disk and interrupted training resumes, so a stopped benchmark continues. An
-arm's success rate pools its seeds' episodes, with a 95 % Wilson interval. Besides the results the JSON says where the AWR weights
-went (mean weight per expert mode), which is what decides whether AWR can beat BC.
+arm's success rate pools its seeds' episodes, with a 95 % Wilson interval. Besides the results
+the JSON says where the AWR weights went (mean weight per expert mode), which is what decides
+whether AWR can beat BC.
 Writes bench/results/policy.json and bench/results/policy.md.
 """
 

@@ -48,6 +48,12 @@ def groups_in_success_band(
 LOSS_MEANS = ("token", "rollout")
 
 
+def check_loss_mean_flag(loss_mean: str) -> None:
+    """Refuse a --loss_mean that is not one of LOSS_MEANS (srpo-online and srpo-bench online)."""
+    if loss_mean not in LOSS_MEANS:
+        raise ValueError(f"--loss_mean={loss_mean!r} is not one of {LOSS_MEANS}")
+
+
 def token_weights(executed_tokens: np.ndarray, loss_mean: str) -> np.ndarray:
     """Weight (N,) of each token of each of N rollouts, from their executed token counts (N,).
 

@@ -41,8 +41,8 @@ from srpo_lerobot.clusters import ClusterConfig
 from srpo_lerobot.encoders import EncoderConfig, make_encoder
 from srpo_lerobot.encoders.world_model import WorldModelConfig
 from srpo_lerobot.grpo import (
-    LOSS_MEANS,
     categorical_kl,
+    check_loss_mean_flag,
     clipped_surrogate,
     group_advantages,
     groups_in_success_band,
@@ -157,8 +157,7 @@ class OnlineConfig:
             )
         if self.reward not in REWARDS:
             raise ValueError(f"--reward={self.reward!r} is not one of {REWARDS}")
-        if self.loss_mean not in LOSS_MEANS:
-            raise ValueError(f"--loss_mean={self.loss_mean!r} is not one of {LOSS_MEANS}")
+        check_loss_mean_flag(self.loss_mean)
         if self.failure_scale not in FAILURE_SCALES:
             raise ValueError(
                 f"--failure_scale={self.failure_scale!r} is not one of {FAILURE_SCALES}"
@@ -304,7 +303,7 @@ class DecisionBatch:
 
     @classmethod
     def gather(
-        cls, rollouts: list[Rollout], advantages: np.ndarray, loss_mean: str = "rollout"
+        cls, rollouts: list[Rollout], advantages: np.ndarray, loss_mean: str
     ) -> "DecisionBatch":
         tokens = torch.from_numpy(np.concatenate([r.tokens for r in rollouts]))
         chunk, action_dim = tokens.shape[1:]

@@ -98,7 +98,7 @@ def test_rollout_loss_mean_gives_each_rollout_the_same_total_weight(checkpoint):
     )  # a shorter second rollout: 1 action executed per decision
     first = len(rollouts[0].tokens)
     by_token = DecisionBatch.gather(rollouts, np.array([1.0, -1.0]), loss_mean="token")
-    by_rollout = DecisionBatch.gather(rollouts, np.array([1.0, -1.0]))
+    by_rollout = DecisionBatch.gather(rollouts, np.array([1.0, -1.0]), loss_mean="rollout")
     assert by_token.mask[:first].sum() > by_token.mask[first:].sum()
     torch.testing.assert_close(by_rollout.mask[:first].sum(), torch.tensor(1.0))
     torch.testing.assert_close(by_rollout.mask[first:].sum(), torch.tensor(1.0))
@@ -110,7 +110,7 @@ def test_update_moves_log_probs_along_the_advantages(checkpoint, tmp_path):
     policy, pre, rollouts = run_plans(checkpoint, group_plans(2))
     reference, _, _ = load_policy(checkpoint)
     cfg = online_config(checkpoint, tmp_path, lr=1e-3, epochs=5, kl_coef=0.0)
-    decisions = DecisionBatch.gather(rollouts, np.array([1.0, -1.0]))
+    decisions = DecisionBatch.gather(rollouts, np.array([1.0, -1.0]), cfg.loss_mean)
 
     def chunk_log_prob(rollout_index: int) -> float:
         rows = torch.arange(len(decisions))
