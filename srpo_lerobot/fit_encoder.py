@@ -2,6 +2,8 @@
 
     python -m srpo_lerobot.fit_encoder --dataset.root=DIR [--output_dir=DIR/srpo_world_model] --seed=0
 
+--world_model.save_to (srpo-score's flag for the same folder) is taken as --output_dir.
+
 Saves model.safetensors + config.json (with the dataset fingerprint); an interrupted fit resumes
 from its last training_state.pt in the same folder.
 """
@@ -26,16 +28,33 @@ class FitEncoderConfig:
     seed: int = 0
 
 
+def output_folder(cfg: FitEncoderConfig) -> Path | None:
+    """--output_dir, or --world_model.save_to (srpo-score's name for it); None: the default."""
+    if cfg.world_model.path is not None:
+        raise ValueError(
+            f"--world_model.path={cfg.world_model.path} loads a fitted model, and srpo-fit-encoder"
+            " fits a new one: drop it (srpo-score takes a fitted model as --encoder.path)"
+        )
+    save_to = Path(cfg.world_model.save_to) if cfg.world_model.save_to else None
+    if save_to and cfg.output_dir and save_to != cfg.output_dir:
+        raise ValueError(
+            f"--output_dir={cfg.output_dir} and --world_model.save_to={save_to} name two"
+            " checkpoint folders: pass one of them"
+        )
+    return cfg.output_dir or save_to
+
+
 @parser.wrap()
 def main(cfg: FitEncoderConfig) -> None:
     configure_logging()
     stop_on_sigterm()
     try:
+        out = output_folder(cfg)
         reader = EpisodeReader(cfg.dataset, require_labels=False)
-    except DatasetError as err:
+    except (DatasetError, ValueError) as err:
         print(f"srpo-fit-encoder: error: {err}", file=sys.stderr)
         sys.exit(2)
-    out = cfg.output_dir or Path(reader.root) / "srpo_world_model"
+    out = out or Path(reader.root) / "srpo_world_model"
     path = fit_world_model(cfg.world_model, reader, out, seed=cfg.seed)
     print(
         f"world model saved to {path}; score with --encoder.type=world_model --encoder.path={path}"

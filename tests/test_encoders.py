@@ -180,6 +180,28 @@ def test_world_model_fits_on_stacked_cameras(reader, tmp_path):
     assert encoder.frame_features(both.read(0).frames).shape[1] == 128
 
 
+def test_fit_encoder_saves_where_either_flag_says_and_refuses_a_conflict(
+    reader, tmp_path, monkeypatch, capsys
+):
+    from srpo_lerobot import fit_encoder
+
+    def fit(*flags: str) -> None:
+        argv = ["fit_encoder", f"--dataset.root={reader.root}", "--world_model.steps=2"]
+        monkeypatch.setattr("sys.argv", [*argv, "--world_model.batch_pairs=4", *flags])
+        fit_encoder.main()
+
+    fit(f"--world_model.save_to={tmp_path / 'saved'}")
+    assert (tmp_path / "saved" / "model.safetensors").is_file()
+    for flags, message in [
+        ((f"--output_dir={tmp_path / 'a'}", f"--world_model.save_to={tmp_path / 'b'}"), "pass one"),
+        ((f"--world_model.path={tmp_path / 'saved'}",), "fits a new one"),
+    ]:
+        with pytest.raises(SystemExit):
+            fit(*flags)
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
 def test_sigterm_stops_a_fit_like_ctrl_c(reader, tmp_path):
     """`kill PID` during srpo-fit-encoder: the decoded-frame memmap in TMPDIR (GBs for a large
     dataset) is removed and the last training state stays for the resumed fit."""
