@@ -3,11 +3,14 @@
     python -m srpo_lerobot.bench online --seed=0 [--tasks='[put_apple,put_pear]'] [--rounds=80]
 
 Per task: (1) record one clean demonstration (srpo-record); (2) train srpo_tokens on it alone
-(srpo-train with policies/srpo_tokens_one_shot.yaml, BC: the paper's one-shot SFT); (3) record a small mixed dataset and fit the
-embedded world model on it (labels unused) as the progress model's video encoder; (4) run
-srpo-online from the one-shot checkpoint once per method (METHODS: --reward=srpo with the paper's
-and with the batch's failure scale, --reward=binary), with the same seeds (same initial states, the
-demonstration's layout first, and the same sampling seeds).
+(srpo-train with policies/srpo_tokens_one_shot.yaml, BC: the paper's one-shot SFT); (3) record a
+small mixed dataset and fit the embedded world model on it (labels unused, one per camera the
+methods embed) as the progress model's video encoder; (4) run srpo-online from the one-shot
+checkpoint once per method (METHODS, default srpo, srpo_sim_progress, grpo: --reward=srpo, the
+paper's reward on the front camera; srpo_wrist on the wrist camera; srpo_batch_scale with the
+batch's failure scale; --reward=sim_progress, privileged: SRPO with the sim ranking the failures;
+--reward=binary, GRPO), with the same seeds (same initial states, the demonstration's layout
+first, and the same sampling seeds).
 Each method runs once per --online_seeds seed. Every stage skips what is already on disk and
 srpo-online resumes, so an interrupted benchmark continues. The success rate of a round is that of
 its own G x groups sampled rollouts (before that round's update), averaged over the online seeds;
@@ -37,12 +40,27 @@ from srpo_lerobot.online import LOG_FILE, OnlineConfig, run_online
 from srpo_lerobot.plots import plot_success_by_round
 
 ONE_SHOT_RECIPE = Path(__file__).resolve().parents[1] / "policies" / "srpo_tokens_one_shot.yaml"
-# result key -> (--reward, --failure_scale); srpo_batch_scale is SRPO with z's sigma taken over
-# the whole batch (trajectory_rewards), not the paper's failures-only sigma.
+
+
+@dataclass(frozen=True)
+class Method:
+    """One compared arm: srpo-online's --reward, --failure_scale and --video_camera."""
+
+    reward: str
+    failure_scale: str = "failures"
+    # The camera SRPO's reward embeds; the world model is fitted on this camera's frames.
+    video_camera: str = "front"
+
+
+# srpo_wrist embeds the wrist camera (where a carried apple fills the view); srpo_batch_scale takes
+# z's sigma over the whole batch (trajectory_rewards), not the paper's failures-only sigma;
+# srpo_sim_progress ranks failures by the sim's ground truth (privileged: an encoder's upper bound).
 METHODS = {
-    "srpo": ("srpo", "failures"),
-    "srpo_batch_scale": ("srpo", "batch"),
-    "grpo": ("binary", "failures"),
+    "srpo": Method("srpo"),
+    "srpo_wrist": Method("srpo", video_camera="wrist"),
+    "srpo_batch_scale": Method("srpo", "batch"),
+    "srpo_sim_progress": Method("sim_progress"),
+    "grpo": Method("binary"),
 }
 THRESHOLDS = (0.8, 0.9)
 PHASES = ("rollout", "reward", "update", "checkpoint")  # srpo-online's timings per round
@@ -80,7 +98,7 @@ class OnlineBenchConfig:
     # srpo-online's --loss_mean for every method (rollout: GRPO's per-rollout mean; token: DAPO's).
     loss_mean: str = "rollout"
     # Which methods to run (e.g. one per process, side by side; a later run with all merges).
-    methods: list[str] = field(default_factory=lambda: list(METHODS))
+    methods: list[str] = field(default_factory=lambda: ["srpo", "srpo_sim_progress", "grpo"])
     # srpo-online seeds (rollout sampling, minibatch order) per method, all from the same one-shot
     # policy: one run of 16 rollouts a round is too noisy to rank two methods by (on put_apple the
     # seed-0 runs of SRPO and GRPO cross each other several times). The methods are compared on
@@ -126,8 +144,9 @@ def one_shot_checkpoint(cfg: OnlineBenchConfig, task: str, work: Path) -> Path:
     return checkpoint
 
 
-def world_model(cfg: OnlineBenchConfig, task: str, work: Path) -> Path:
-    """The progress model's encoder, fitted self-supervised on a small mixed recording."""
+def world_model(cfg: OnlineBenchConfig, task: str, work: Path, camera: str) -> Path:
+    """The progress model's encoder for one camera, fitted self-supervised on a small mixed
+    recording."""
     data = work / "encoder_data"
     if not (data / "meta" / "info.json").is_file():
         run_cli(
@@ -141,9 +160,10 @@ def world_model(cfg: OnlineBenchConfig, task: str, work: Path) -> Path:
                 f"--num_workers={cfg.num_workers}",
             ],
         )
-    out = work / "world_model"
+    out = work / f"world_model_{camera}"
     if not (out / "model.safetensors").is_file():
-        reader = EpisodeReader(DatasetConfig(root=data), require_labels=False)
+        frames = DatasetConfig(root=data, camera=f"observation.images.{camera}")
+        reader = EpisodeReader(frames, require_labels=False)
         fit_world_model(WorldModelConfig(steps=cfg.world_model_steps), reader, out, seed=cfg.seed)
     return out
 
@@ -223,12 +243,11 @@ def run_method(
     cfg: OnlineBenchConfig,
     task: str,
     checkpoint: Path,
-    encoder: Path,
-    method: str,
+    encoder: Path | None,
+    method: Method,
     online_seed: int,
     out: Path,
 ) -> list[dict]:
-    reward, failure_scale = METHODS[method]
     policy = PreTrainedConfig.from_pretrained(checkpoint)
     policy.pretrained_path = checkpoint
     online = OnlineConfig(
@@ -240,12 +259,13 @@ def run_method(
         group_size=cfg.group_size,
         groups_per_round=cfg.groups_per_round,
         env_seeds=initial_layouts(task, cfg.seed, cfg.initial_states),
-        reward=reward,
-        failure_scale=failure_scale,
+        reward=method.reward,
+        failure_scale=method.failure_scale,
+        video_camera=method.video_camera,
         temperature=cfg.temperature,
         epochs=cfg.epochs,
         loss_mean=cfg.loss_mean,
-        encoder=WorldModelConfig(path=str(encoder)),
+        encoder=WorldModelConfig(path=str(encoder) if encoder else None),
         num_workers=cfg.num_workers,
         resume=(out / "online_config.json").is_file(),
     )
@@ -275,12 +295,15 @@ def main(cfg: OnlineBenchConfig) -> None:
     for task in cfg.tasks:
         work = cfg.work_dir / task
         checkpoint = one_shot_checkpoint(cfg, task, work)
-        encoder = world_model(cfg, task, work)
         results[task] = {}
         for name in cfg.methods:
+            method = METHODS[name]
+            # only SRPO's reward embeds videos
+            srpo = method.reward == "srpo"
+            encoder = world_model(cfg, task, work, method.video_camera) if srpo else None
             logs = {
                 seed: run_method(
-                    cfg, task, checkpoint, encoder, name, seed, work / f"{name}_seed{seed}"
+                    cfg, task, checkpoint, encoder, method, seed, work / f"{name}_seed{seed}"
                 )
                 for seed in cfg.online_seeds
             }

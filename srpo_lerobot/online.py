@@ -4,6 +4,7 @@
         --encoder.type=world_model --encoder.path=WM --output_dir=OUT --seed=0
     python -m srpo_lerobot.online ... --resume=true       # same flags: continue after the last round
     python -m srpo_lerobot.online ... --reward=binary     # plain GRPO, same loop
+    python -m srpo_lerobot.online ... --reward=sim_progress   # failures ranked by the sim (oracle)
 
 Each round: (1) G rollouts from each of the round's initial states (the policy decides for all
 of them in one batch, simulation workers step the envs), each with its own video; (2) rewards:
@@ -58,7 +59,12 @@ from srpo_lerobot.rollouts import (
     observation_batch,
 )
 from srpo_lerobot.sim_workers import SimPool
-from srpo_lerobot.trajectory_rewards import FAILURE_SCALES, REWARDS, trajectory_rewards
+from srpo_lerobot.trajectory_rewards import (
+    FAILURE_SCALES,
+    REWARDS,
+    sim_progress_rewards,
+    trajectory_rewards,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -88,7 +94,8 @@ class OnlineConfig:
     initial_states: int = 8
     # Explicit env seeds for the pool (e.g. the demonstration's own layout); overrides the draw.
     env_seeds: list[int] | None = None
-    # srpo: failures get alpha * sigmoid(z) from the success clusters; binary: plain GRPO.
+    # srpo: failures get alpha * sigmoid(z) from the success clusters; binary: plain GRPO;
+    # sim_progress: SRPO's map on the sim's ground-truth progress (privileged; an upper bound).
     reward: str = "srpo"
     alpha: float = 0.8
     # sigma of z: `failures` (the paper: the batch's failures) or `batch` (every rollout's
@@ -269,14 +276,19 @@ def score_rollouts(cfg: OnlineConfig, rollouts: list[Rollout], encoder) -> tuple
     for task in sorted({r.plan.task for r in rollouts}):
         members = [i for i, r in enumerate(rollouts) if r.plan.task == task]
         success = np.array([rollouts[i].success for i in members])
-        if cfg.reward == "srpo":
-            embeddings = np.stack([encoder.clip_embedding(rollouts[i].video) for i in members])
+        if cfg.reward == "sim_progress":
+            max_progress = np.array([rollouts[i].max_progress for i in members])
+            result = sim_progress_rewards(max_progress, success, cfg.alpha, cfg.failure_scale)
         else:
-            embeddings = np.zeros((len(members), 1))
-        metric = encoder.metric if encoder else "l2"
-        result = trajectory_rewards(
-            embeddings, success, cfg.reward, cfg.alpha, metric, cfg.clusters, cfg.failure_scale
-        )
+            if cfg.reward == "srpo":
+                videos = [rollouts[i].video for i in members]
+                embeddings = np.stack([encoder.clip_embedding(video) for video in videos])
+            else:
+                embeddings = np.zeros((len(members), 1))
+            metric = encoder.metric if encoder else "l2"
+            result = trajectory_rewards(
+                embeddings, success, cfg.reward, cfg.alpha, metric, cfg.clusters, cfg.failure_scale
+            )
         rewards[members] = result.rewards
         clusters[task] = result.n_clusters
         if result.note:

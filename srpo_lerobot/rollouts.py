@@ -47,7 +47,8 @@ class Rollout:
     task_description: str
     success: bool
     length: int
-    # Ground-truth sim progress at the end and the most reached (analysis only; never a reward).
+    # Ground-truth sim progress at the end and the most reached (analysis, and the privileged
+    # --reward=sim_progress ablation only).
     final_progress: float
     max_progress: float
     video: np.ndarray  # (length + 1, H, W, 3) uint8: the video camera, initial frame first

@@ -4,7 +4,9 @@ Successes score 1.0. Failures score alpha * sigmoid(z), z = (mu_f - d) / sigma_f
 distance d of their video embedding to the nearest success-cluster centre of the same batch
 (mu_f, sigma_f over those failures). The clustering, distances and the alpha * sigmoid(z) map are
 the progress model's own (`clusters`, `progress`), so online and offline SRPO score alike.
-`binary` is plain GRPO's 0/1 reward.
+`binary` is plain GRPO's 0/1 reward. `sim_progress` is an ablation with privileged information:
+the same map with the sim's ground truth (the most stage progress a failure reached) in place of
+the latent distance, i.e. SRPO with a perfect ranking of failures, an upper bound for encoders.
 
 `failure_scale` picks sigma: `failures` (the paper) always spreads a batch's failures over the
 sigmoid, even when they all fail the same way and their differences are encoder noise; `batch`
@@ -21,7 +23,9 @@ import numpy as np
 from srpo_lerobot.clusters import ClusterConfig, fit_success_clusters
 from srpo_lerobot.progress import FailureScale, distances, failure_progress
 
-REWARDS = ("srpo", "binary")
+# Rewards computed from video embeddings (trajectory_rewards), and every --reward of srpo-online.
+EMBEDDING_REWARDS = ("srpo", "binary")
+REWARDS = (*EMBEDDING_REWARDS, "sim_progress")
 FAILURE_SCALES = ("failures", "batch")
 
 
@@ -49,12 +53,9 @@ def trajectory_rewards(
 
     With no success in the batch nothing can be referred to: the rewards stay binary (noted).
     """
-    if reward not in REWARDS:
-        raise ValueError(f"Unknown reward {reward!r}; choose one of {REWARDS}.")
-    if failure_scale not in FAILURE_SCALES:
-        raise ValueError(
-            f"Unknown failure_scale {failure_scale!r}; choose one of {FAILURE_SCALES}."
-        )
+    if reward not in EMBEDDING_REWARDS:
+        raise ValueError(f"Unknown reward {reward!r}; choose one of {EMBEDDING_REWARDS}.")
+    check_failure_scale(failure_scale)
     success = np.asarray(success, dtype=bool)
     embeddings = np.asarray(embeddings, dtype=np.float64)
     if embeddings.ndim != 2 or len(embeddings) != len(success):
@@ -74,3 +75,39 @@ def trajectory_rewards(
     scale = FailureScale.fit(to_success[~success], spread)
     rewards[~success] = failure_progress(to_success[~success], scale, alpha)
     return TrajectoryRewards(rewards, found.n_clusters, cluster_summary=found.summary())
+
+
+def sim_progress_rewards(
+    max_progress: np.ndarray,
+    success: np.ndarray,
+    alpha: float = 0.8,
+    failure_scale: str = "failures",
+) -> TrajectoryRewards:
+    """Rewards from the sim's most reached stage progress (N,): SRPO's map, a perfect ranking.
+
+    Failures score alpha * sigmoid(z) with z standardising their progress as SRPO standardises
+    distances (same sigma rule), so only the ranking differs from `srpo`; a batch with no success
+    stays binary, as SRPO's does.
+    """
+    check_failure_scale(failure_scale)
+    success = np.asarray(success, dtype=bool)
+    progress = np.asarray(max_progress, dtype=np.float64)
+    if progress.shape != success.shape:
+        raise ValueError(f"need one progress per rollout: {progress.shape} vs {success.shape}")
+    rewards = success.astype(np.float64)
+    if not success.any():
+        return TrajectoryRewards(rewards, 0, note="no success in the batch: rewards stay binary")
+    if success.all():
+        return TrajectoryRewards(rewards, 0)
+    shortfall = -progress  # a distance: the less progress, the farther from success
+    spread = shortfall if failure_scale == "batch" else None
+    scale = FailureScale.fit(shortfall[~success], spread)
+    rewards[~success] = failure_progress(shortfall[~success], scale, alpha)
+    return TrajectoryRewards(rewards, 0)
+
+
+def check_failure_scale(failure_scale: str) -> None:
+    if failure_scale not in FAILURE_SCALES:
+        raise ValueError(
+            f"Unknown failure_scale {failure_scale!r}; choose one of {FAILURE_SCALES}."
+        )

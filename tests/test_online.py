@@ -20,6 +20,7 @@ from srpo_lerobot.online import (
     OnlineConfig,
     env_image_size,
     run_online,
+    score_rollouts,
     update_policy,
 )
 from srpo_lerobot.rollouts import RolloutPlan, collect_rollouts, load_policy
@@ -166,6 +167,19 @@ def test_unfiltered_groups_update_and_grpo_uses_binary_rewards(checkpoint, tmp_p
     # binary rewards cannot rank failures: no correlation with the sim's progress is reported
     assert log[0]["failure_reward_progress_spearman"] is None
     assert log[0]["failure_reward_max_progress_spearman"] is None
+
+
+def test_sim_progress_reward_needs_no_encoder_and_ranks_failures_by_the_sim(checkpoint, tmp_path):
+    _, _, rollouts = run_plans(checkpoint, group_plans(4))
+    # one success, failures that got different distances (the sim's own figures, reassigned)
+    graded = [
+        replace(r, success=k == 0, max_progress=p)
+        for k, (r, p) in enumerate(zip(rollouts, [1.0, 0.2, 0.7, 0.4]))
+    ]
+    cfg = online_config(checkpoint, tmp_path / "oracle", reward="sim_progress")
+    rewards, found = score_rollouts(cfg, graded, encoder=None)
+    assert rewards[0] == 1.0 and rewards[2] > rewards[3] > rewards[1] > 0
+    assert found == {"clusters": {"put_apple": 0}, "notes": []}
 
 
 def test_bad_input_is_refused_with_a_clear_error(checkpoint, tmp_path):

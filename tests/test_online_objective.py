@@ -16,7 +16,7 @@ from srpo_lerobot.grpo import (
     token_weights,
 )
 from srpo_lerobot.progress import FailureScale, distances, failure_progress
-from srpo_lerobot.trajectory_rewards import trajectory_rewards
+from srpo_lerobot.trajectory_rewards import sim_progress_rewards, trajectory_rewards
 
 
 def one_group(seed: int = 0):
@@ -81,6 +81,23 @@ def test_binary_reward_and_no_success_stay_zero_one():
         trajectory_rewards(embeddings[:3], success, "srpo")
     with pytest.raises(ValueError, match="Unknown reward"):
         trajectory_rewards(embeddings, success, "dense")
+
+
+def test_sim_progress_rewards_rank_failures_by_the_sims_progress_on_srpos_scale():
+    """The privileged ablation: the failure that got farthest scores highest, with the same
+    alpha * sigmoid(z) standardisation as SRPO's distances; successes 1; no success: binary."""
+    max_progress = np.array([1.0, 0.60, 0.62, 0.80, 1.0, 0.70])
+    success = np.array([True, False, False, False, True, False])
+    r = sim_progress_rewards(max_progress, success, alpha=0.8).rewards
+    assert np.all(r[success] == 1.0)
+    np.testing.assert_array_equal(np.argsort(r[~success]), np.argsort(max_progress[~success]))
+    shortfall = -max_progress[~success]
+    np.testing.assert_allclose(r[~success], failure_progress(shortfall, FailureScale.fit(shortfall)))
+    none = sim_progress_rewards(max_progress, np.zeros(6, bool))
+    np.testing.assert_array_equal(none.rewards, np.zeros(6))
+    assert "no success" in none.note
+    with pytest.raises(ValueError, match="one progress per rollout"):
+        sim_progress_rewards(max_progress[:3], success)
 
 
 def test_group_advantages_are_standardised_within_each_group():
