@@ -174,7 +174,7 @@ def test_sim_progress_reward_needs_no_encoder_and_ranks_failures_by_the_sim(chec
     # one success, failures that got different distances (the sim's own figures, reassigned)
     graded = [
         replace(r, success=k == 0, max_progress=p)
-        for k, (r, p) in enumerate(zip(rollouts, [1.0, 0.2, 0.7, 0.4]))
+        for k, (r, p) in enumerate(zip(rollouts, [1.0, 0.2, 0.7, 0.4], strict=True))
     ]
     cfg = online_config(checkpoint, tmp_path / "oracle", reward="sim_progress")
     rewards, found = score_rollouts(cfg, graded, encoder=None)
