@@ -92,7 +92,9 @@ def test_sim_progress_rewards_rank_failures_by_the_sims_progress_on_srpos_scale(
     assert np.all(r[success] == 1.0)
     np.testing.assert_array_equal(np.argsort(r[~success]), np.argsort(max_progress[~success]))
     shortfall = -max_progress[~success]
-    np.testing.assert_allclose(r[~success], failure_progress(shortfall, FailureScale.fit(shortfall)))
+    np.testing.assert_allclose(
+        r[~success], failure_progress(shortfall, FailureScale.fit(shortfall))
+    )
     none = sim_progress_rewards(max_progress, np.zeros(6, bool))
     np.testing.assert_array_equal(none.rewards, np.zeros(6))
     assert "no success" in none.note
