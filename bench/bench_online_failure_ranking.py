@@ -9,7 +9,7 @@ reached, and at the end), per group and on average.
 
     MUJOCO_GL=egl .venv/bin/python bench/bench_online_failure_ranking.py \
         --policy_path=outputs/bench_online/put_apple/one_shot/checkpoints/last/pretrained_model \
-        --encoders='{"world_model_online": ["outputs/bench_online/put_apple/world_model", "front"]}'
+        --encoders='{"world_model_online": ["outputs/bench_online/put_apple/world_model_front", "front"]}'
 """
 
 import shlex
@@ -46,7 +46,7 @@ class FailureRankingConfig:
     group_size: int = 16
     # name -> [world-model checkpoint, camera]; plus an untrained CNN and the pixel baseline.
     encoders: dict[str, list[str]] = field(
-        default_factory=lambda: {"world_model_online": [f"{WORK}/world_model", "front"]}
+        default_factory=lambda: {"world_model_online": [f"{WORK}/world_model_front", "front"]}
     )
     alpha: float = 0.8
     num_workers: int = 2
