@@ -60,8 +60,8 @@ from srpo_lerobot.rollouts import (
 )
 from srpo_lerobot.sim_workers import SimPool
 from srpo_lerobot.trajectory_rewards import (
-    FAILURE_SCALES,
     REWARDS,
+    check_failure_scale,
     sim_progress_rewards,
     trajectory_rewards,
 )
@@ -165,10 +165,7 @@ class OnlineConfig:
         if self.reward not in REWARDS:
             raise ValueError(f"--reward={self.reward!r} is not one of {REWARDS}")
         check_loss_mean_flag(self.loss_mean)
-        if self.failure_scale not in FAILURE_SCALES:
-            raise ValueError(
-                f"--failure_scale={self.failure_scale!r} is not one of {FAILURE_SCALES}"
-            )
+        check_failure_scale(self.failure_scale)
         if not 0 <= self.alpha <= 1:
             raise ValueError(f"--alpha={self.alpha} must be in [0, 1]")
         if self.group_size < 2:

@@ -27,6 +27,7 @@ from srpo_lerobot.progress import FailureScale, distances, failure_progress
 EMBEDDING_REWARDS = ("srpo", "binary")
 REWARDS = (*EMBEDDING_REWARDS, "sim_progress")
 FAILURE_SCALES = ("failures", "batch")
+NO_SUCCESS_NOTE = "no success in the batch: rewards stay binary"
 
 
 @dataclass
@@ -62,18 +63,13 @@ def trajectory_rewards(
         raise ValueError(
             f"need one embedding per rollout: embeddings {embeddings.shape}, {len(success)} flags"
         )
-    rewards = success.astype(np.float64)
     if reward == "binary":
-        return TrajectoryRewards(rewards, n_clusters=0)
+        return TrajectoryRewards(success.astype(np.float64), n_clusters=0)
     if not success.any():
-        return TrajectoryRewards(rewards, 0, note="no success in the batch: rewards stay binary")
+        return TrajectoryRewards(success.astype(np.float64), 0, note=NO_SUCCESS_NOTE)
     found = fit_success_clusters(embeddings[success], metric, clusters)
-    if success.all():
-        return TrajectoryRewards(rewards, found.n_clusters, cluster_summary=found.summary())
     to_success = distances(embeddings, found.centres, metric)
-    spread = to_success if failure_scale == "batch" else None
-    scale = FailureScale.fit(to_success[~success], spread)
-    rewards[~success] = failure_progress(to_success[~success], scale, alpha)
+    rewards = graded_rewards(to_success, success, alpha, failure_scale)
     return TrajectoryRewards(rewards, found.n_clusters, cluster_summary=found.summary())
 
 
@@ -94,20 +90,30 @@ def sim_progress_rewards(
     progress = np.asarray(max_progress, dtype=np.float64)
     if progress.shape != success.shape:
         raise ValueError(f"need one progress per rollout: {progress.shape} vs {success.shape}")
-    rewards = success.astype(np.float64)
     if not success.any():
-        return TrajectoryRewards(rewards, 0, note="no success in the batch: rewards stay binary")
+        return TrajectoryRewards(success.astype(np.float64), 0, note=NO_SUCCESS_NOTE)
+    # -progress is a distance: the less progress, the farther from success
+    return TrajectoryRewards(graded_rewards(-progress, success, alpha, failure_scale), 0)
+
+
+def graded_rewards(
+    to_success: np.ndarray, success: np.ndarray, alpha: float, failure_scale: str
+) -> np.ndarray:
+    """Successes 1.0, failures alpha * sigmoid(z) of their distance to success (N,), z's sigma
+    over the failures or, with failure_scale `batch`, over every rollout."""
+    rewards = success.astype(np.float64)
     if success.all():
-        return TrajectoryRewards(rewards, 0)
-    shortfall = -progress  # a distance: the less progress, the farther from success
-    spread = shortfall if failure_scale == "batch" else None
-    scale = FailureScale.fit(shortfall[~success], spread)
-    rewards[~success] = failure_progress(shortfall[~success], scale, alpha)
-    return TrajectoryRewards(rewards, 0)
+        return rewards
+    spread = to_success if failure_scale == "batch" else None
+    scale = FailureScale.fit(to_success[~success], spread)
+    rewards[~success] = failure_progress(to_success[~success], scale, alpha)
+    return rewards
 
 
 def check_failure_scale(failure_scale: str) -> None:
+    """Refuse a failure scale not in FAILURE_SCALES (here and in srpo-online's --failure_scale)."""
     if failure_scale not in FAILURE_SCALES:
         raise ValueError(
-            f"Unknown failure_scale {failure_scale!r}; choose one of {FAILURE_SCALES}."
+            f"Unknown failure_scale {failure_scale!r} (--failure_scale); choose one of"
+            f" {FAILURE_SCALES}."
         )

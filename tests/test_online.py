@@ -195,5 +195,7 @@ def test_bad_input_is_refused_with_a_clear_error(checkpoint, tmp_path):
         run_online(replace(cfg, resume=True, rounds=2, group_size=3))
     with pytest.raises(ValueError, match="reward"):
         online_config(checkpoint, tmp_path / "x", reward="dense").validate()
+    with pytest.raises(ValueError, match=r"'successes' \(--failure_scale\)"):
+        online_config(checkpoint, tmp_path / "x", failure_scale="successes").validate()
     with pytest.raises(ValueError, match=r"--loss_mean='sequence' is not one of"):
         online_config(checkpoint, tmp_path / "x", loss_mean="sequence").validate()
