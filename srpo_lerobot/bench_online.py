@@ -162,7 +162,7 @@ def world_model(cfg: OnlineBenchConfig, task: str, work: Path, camera: str) -> P
         )
     out = work / f"world_model_{camera}"
     if not (out / "model.safetensors").is_file():
-        frames = DatasetConfig(root=data, camera=f"observation.images.{camera}")
+        frames = DatasetConfig(root=data, camera=camera)
         reader = EpisodeReader(frames, require_labels=False)
         fit_world_model(WorldModelConfig(steps=cfg.world_model_steps), reader, out, seed=cfg.seed)
     return out

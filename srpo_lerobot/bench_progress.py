@@ -27,14 +27,8 @@ from srpo_lerobot.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.clusters import ClusterConfig, fit_success_clusters
 from srpo_lerobot.encoders import EncoderConfig
 from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model
-from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
-from srpo_lerobot.metrics import (
-    JSD_BINS,
-    ground_truth_spearman,
-    metrics_by_task,
-    monotonicity,
-    temporal_correlation,
-)
+from srpo_lerobot.episodes import DatasetConfig, Episode, EpisodeReader
+from srpo_lerobot.metrics import JSD_BINS, metrics_by_task
 from srpo_lerobot.progress import (
     FailureScale,
     causal_prefix_embeddings,
@@ -151,50 +145,50 @@ def measure_scoring(cfg: ScoreConfig, episodes: list[int], work: Path) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def oracle_state_ceiling(reader: EpisodeReader, episodes: list[int], cfg: ProgressConfig) -> dict:
-    """The benchmark's curve metrics when the features are the sim's privileged state (robot +
-    objects), scored by the same construction (prefix mean vs own video; failures vs the nearest
-    success-cluster centre of their task, normalised as `cfg.failure_reward`).
+def construction_ceilings(
+    reader: EpisodeReader, episodes: list[int], cfg: ProgressConfig
+) -> dict[str, dict]:
+    """The benchmark's metrics when the per-step features are perfect rather than encoded: the
+    sim's privileged state (robot + objects), and the ground-truth stage progress itself (1-D).
 
-    Not an encoder (it reads state, not pixels): it shows how monotone the SRPO success curve can
-    be on these trajectories, and how well its failure curves can follow the sim's stages, with
-    perfect features.
+    Each is scored by the same construction as the encoders (causal prefix embedding, per
+    aggregation; successes vs their own video, failures vs the nearest success-cluster centre of
+    their task, normalised as `cfg.failure_reward`) and averaged over tasks like their rows. Not
+    encoders (they read the sim, not pixels): they show which goals no encoder can reach through
+    this construction on these trajectories.
     """
+    loaded = [reader.read(ep_idx, decode=False) for ep_idx in episodes]
     state = state_features(reader.meta)
     _, episode_of_row = dataset_frames(reader.meta)  # state's rows, in `index` order
-    by_task: dict[str, list[tuple[bool, np.ndarray, np.ndarray | None]]] = {}
-    for ep_idx in episodes:
-        episode = reader.read(ep_idx, decode=False)
-        prefix = causal_prefix_embeddings(state[episode_of_row == ep_idx], "mean")
-        by_task.setdefault(episode.task, []).append((episode.success, prefix, episode.ground_truth))
-    success_curves, success_truths, failure_curves, failure_truths = [], [], [], []
-    for eps in by_task.values():
-        videos = [prefix[-1] for success, prefix, _ in eps if success]
-        if not videos:
-            continue
-        centres = fit_success_clusters(np.stack(videos), "l2", ClusterConfig()).centres
-        failures = [(prefix, truth) for success, prefix, truth in eps if not success]
-        finals = [distances(prefix[-1], centres)[0] for prefix, _ in failures]
-        scale = FailureScale.fit(np.array(finals)) if finals else None
-        for success, prefix, truth in eps:
-            if success:
-                success_curves.append(success_progress(distances(prefix, prefix[-1:])))
-                success_truths.append(truth)
-                continue
-            to_success = distances(prefix, centres)
-            failure_curves.append(failure_curve(to_success, scale, cfg))
-            failure_truths.append(truth)
-    ceiling = {
-        "features": state_keys(reader.meta),
-        "SC": temporal_correlation(success_curves),
-        "Mono": monotonicity(success_curves),
-        "n_success": len(success_curves),
-        "n_failure": len(failure_curves),
-    }
-    if all(t is not None for t in success_truths + failure_truths):
-        ceiling["GT_spearman_success"] = ground_truth_spearman(success_curves, success_truths)
-        ceiling["GT_spearman_failure"] = ground_truth_spearman(failure_curves, failure_truths)
-    return ceiling
+    feature_sets = {"state": lambda e: state[episode_of_row == e.episode_index]}
+    if all(e.ground_truth is not None for e in loaded):
+        feature_sets["ground_truth"] = lambda e: e.ground_truth[:, None]
+    ceilings: dict[str, dict] = {}
+    for name, features in feature_sets.items():
+        ceilings[name] = {
+            "features": state_keys(reader.meta) if name == "state" else ["sim.progress"]
+        }
+        for aggregation in ("mean", "extremes"):
+            by_task: dict[str, list[tuple[Episode, np.ndarray]]] = {}
+            for episode in loaded:
+                prefix = causal_prefix_embeddings(features(episode), aggregation)
+                by_task.setdefault(episode.task, []).append((episode, prefix))
+            curves = []
+            for eps in by_task.values():
+                videos = [prefix[-1] for episode, prefix in eps if episode.success]
+                if not videos:
+                    continue
+                centres = fit_success_clusters(np.stack(videos), "l2", ClusterConfig()).centres
+                finals = [distances(p[-1], centres)[0] for e, p in eps if not e.success]
+                scale = FailureScale.fit(np.array(finals)) if finals else None
+                for episode, prefix in eps:
+                    if episode.success:
+                        curve = success_progress(distances(prefix, prefix[-1:]))
+                    else:
+                        curve = failure_curve(distances(prefix, centres), scale, cfg)
+                    curves.append((episode.task, episode.success, curve, episode.ground_truth))
+            ceilings[name][aggregation] = metrics_by_task(curves)["average"]
+    return ceilings
 
 
 def encoder_config(
@@ -258,6 +252,11 @@ def markdown_table(report: dict) -> str:
         avg = entry["metrics"]["average"]
         cells = [f"{avg.get(m, float('nan')):.3f}" for m in METRIC_NAMES]
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {entry['frames_per_s']:.0f} |")
+    for features, ceiling in report.get("construction_ceilings", {}).items():
+        for aggregation in ("mean", "extremes"):
+            avg = ceiling[aggregation]
+            cells = [f"{avg.get(m, float('nan')):.3f}" for m in METRIC_NAMES]
+            lines.append(f"| ceiling: {features}:{aggregation} | " + " | ".join(cells) + " | - |")
     return "\n".join(lines) + "\n"
 
 
@@ -316,7 +315,7 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
         },
         "encoders": {},
     }
-    report["oracle_state_ceiling"] = oracle_state_ceiling(reader, episodes, cfg.progress)
+    report["construction_ceilings"] = construction_ceilings(reader, episodes, cfg.progress)
     results = {}
     for name in names:
         score_cfg = ScoreConfig(

@@ -20,6 +20,7 @@ from lerobot.datasets.video_utils import decode_video_frames_pyav
 
 logger = logging.getLogger(__name__)
 
+CAMERA_PREFIX = "observation.images."  # LeRobot's image feature namespace
 FRAME_COLUMNS = ("index", "episode_index", "frame_index", "timestamp", "task_index")
 
 
@@ -33,6 +34,7 @@ class DatasetConfig:
     repo_id: str = "local/dataset"
     # Camera whose video is encoded; several, comma-separated, are stacked on the channel axis
     # (frames (T, H, W, 3 * cameras)), e.g. "observation.images.front,observation.images.wrist".
+    # A bare name ("wrist") means LeRobot's "observation.images.wrist".
     camera: str = "observation.images.front"
     # Per-episode success label: a meta/episodes column, or a bool frame feature (its last frame).
     success_key: str = "success"
@@ -41,9 +43,17 @@ class DatasetConfig:
     # Restrict to these episode indices (None = all).
     episodes: list[int] | None = None
 
+    def __post_init__(self) -> None:
+        # one spelling downstream (cache keys, checkpoints): full feature keys
+        self.camera = ",".join(
+            c if "." in c else f"{CAMERA_PREFIX}{c}"
+            for c in (c.strip() for c in self.camera.split(","))
+            if c
+        )
+
     @property
     def cameras(self) -> list[str]:
-        return [c.strip() for c in self.camera.split(",") if c.strip()]
+        return self.camera.split(",") if self.camera else []
 
 
 @dataclass

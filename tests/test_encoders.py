@@ -153,6 +153,13 @@ def test_stacked_cameras_are_encoded_alike_and_concatenated(reader):
     )
 
 
+def test_a_bare_camera_name_reads_the_lerobot_image_feature(reader):
+    short = EpisodeReader(DatasetConfig(root=reader.root, camera="front, observation.images.front"))
+    assert short.cfg.cameras == ["observation.images.front"] * 2
+    full = EpisodeReader(DatasetConfig(root=reader.root, camera="observation.images.front"))
+    np.testing.assert_array_equal(short.read(0).frames[..., :3], full.read(0).frames)
+
+
 def test_unknown_camera_lists_the_available_ones(reader):
     with pytest.raises(ValueError, match=r"observation\.images\.front"):
         EpisodeReader(DatasetConfig(root=reader.root, camera="observation.images.top"))
