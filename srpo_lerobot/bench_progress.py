@@ -145,7 +145,7 @@ def measure_scoring(cfg: ScoreConfig, episodes: list[int], work: Path) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def construction_ceilings(
+def perfect_feature_references(
     reader: EpisodeReader, episodes: list[int], cfg: ProgressConfig
 ) -> dict[str, dict]:
     """The benchmark's metrics when the per-step features are perfect rather than encoded: the
@@ -154,8 +154,8 @@ def construction_ceilings(
     Each is scored by the same construction as the encoders (causal prefix embedding, per
     aggregation; successes vs their own video, failures vs the nearest success-cluster centre of
     their task, normalised as `cfg.failure_reward`) and averaged over tasks like their rows. Not
-    encoders (they read the sim, not pixels): they show which goals no encoder can reach through
-    this construction on these trajectories.
+    encoders (they read the sim, not pixels) and not upper bounds (other features can score
+    higher): they show how far the construction itself goes when the features are right.
     """
     loaded = [reader.read(ep_idx, decode=False) for ep_idx in episodes]
     state = state_features(reader.meta)
@@ -163,9 +163,9 @@ def construction_ceilings(
     feature_sets = {"state": lambda e: state[episode_of_row == e.episode_index]}
     if all(e.ground_truth is not None for e in loaded):
         feature_sets["ground_truth"] = lambda e: e.ground_truth[:, None]
-    ceilings: dict[str, dict] = {}
+    references: dict[str, dict] = {}
     for name, features in feature_sets.items():
-        ceilings[name] = {
+        references[name] = {
             "features": state_keys(reader.meta) if name == "state" else ["sim.progress"]
         }
         for aggregation in ("mean", "extremes"):
@@ -187,8 +187,8 @@ def construction_ceilings(
                     else:
                         curve = failure_curve(distances(prefix, centres), scale, cfg)
                     curves.append((episode.task, episode.success, curve, episode.ground_truth))
-            ceilings[name][aggregation] = metrics_by_task(curves)["average"]
-    return ceilings
+            references[name][aggregation] = metrics_by_task(curves)["average"]
+    return references
 
 
 def encoder_config(
@@ -252,11 +252,13 @@ def markdown_table(report: dict) -> str:
         avg = entry["metrics"]["average"]
         cells = [f"{avg.get(m, float('nan')):.3f}" for m in METRIC_NAMES]
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {entry['frames_per_s']:.0f} |")
-    for features, ceiling in report.get("construction_ceilings", {}).items():
+    for features, reference in report.get("perfect_features", {}).items():
         for aggregation in ("mean", "extremes"):
-            avg = ceiling[aggregation]
+            avg = reference[aggregation]
             cells = [f"{avg.get(m, float('nan')):.3f}" for m in METRIC_NAMES]
-            lines.append(f"| ceiling: {features}:{aggregation} | " + " | ".join(cells) + " | - |")
+            lines.append(
+                f"| perfect features: {features}:{aggregation} | " + " | ".join(cells) + " | - |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -315,7 +317,7 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
         },
         "encoders": {},
     }
-    report["construction_ceilings"] = construction_ceilings(reader, episodes, cfg.progress)
+    report["perfect_features"] = perfect_feature_references(reader, episodes, cfg.progress)
     results = {}
     for name in names:
         score_cfg = ScoreConfig(

@@ -50,16 +50,19 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
         }
         assert -1 <= avg["SC"] <= 1 and 0 <= avg["JSD"] <= 0.6932
     assert "SMD>=10x_pixel" in report["goals_met"]
-    ceilings = saved["construction_ceilings"]
-    assert ceilings["state"]["features"] == ["observation.state"]
-    assert ceilings["state"]["mean"]["SC"] > 0.9
+    perfect = saved["perfect_features"]
+    assert perfect["state"]["features"] == ["observation.state"]
+    assert perfect["state"]["mean"]["SC"] > 0.9
     # failures are scored by the same construction: 2 per task, compared with sim.progress
-    assert ceilings["state"]["mean"]["n_failure"] == 2
-    assert -1 <= ceilings["state"]["mean"]["GT_spearman_failure"] <= 1
+    assert perfect["state"]["mean"]["n_failure"] == 2
+    assert -1 <= perfect["state"]["mean"]["GT_spearman_failure"] <= 1
     # with the truth itself as the feature, a success's curve follows the truth
-    assert ceilings["ground_truth"]["mean"]["GT_spearman_success"] > 0.95
-    assert set(ceilings["ground_truth"]) == {"features", "mean", "extremes"}
-    assert "| ceiling: ground_truth:mean |" in (tmp_path / "results" / "progress.md").read_text()
+    assert perfect["ground_truth"]["mean"]["GT_spearman_success"] > 0.95
+    assert set(perfect["ground_truth"]) == {"features", "mean", "extremes"}
+    assert (
+        "| perfect features: ground_truth:mean |"
+        in (tmp_path / "results" / "progress.md").read_text()
+    )
     assert (tmp_path / "results" / "progress_curves.png").stat().st_size > 1000
     assert "| world_model |" in (tmp_path / "results" / "progress.md").read_text()
 
