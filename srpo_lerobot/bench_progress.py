@@ -54,7 +54,13 @@ class ProgressBenchConfig:
     world_model: WorldModelConfig = field(default_factory=WorldModelConfig)
     # Encoder types; TYPE:AGGREGATION scores one with another aggregation (progress.AGGREGATIONS).
     encoders: list[str] = field(
-        default_factory=lambda: ["world_model", "world_model:extremes", "random_cnn", "pixel"]
+        default_factory=lambda: [
+            "world_model",
+            "world_model:extremes",
+            "world_model:mean_extremes",
+            "random_cnn",
+            "pixel",
+        ]
     )
     # Local V-JEPA 2 folder; when given, `vjepa2` is benchmarked too.
     vjepa2_path: str | None = None

@@ -16,33 +16,50 @@ from dataclasses import dataclass
 
 import numpy as np
 
-AGGREGATIONS = ("mean", "extremes", "last")
 FAILURE_REWARDS = ("sigmoid", "episode_max")
 METRICS = ("l2", "l1")
 
 
-def causal_prefix_embeddings(features: np.ndarray, aggregation: str = "mean") -> np.ndarray:
-    """Embedding of the context [0..t] for every t from per-step features, in O(T).
+def running_mean(features: np.ndarray) -> np.ndarray:
+    """The mean-pooled video embedding of every prefix."""
+    return np.cumsum(features, axis=0) / np.arange(1, len(features) + 1)[:, None]
 
-    `mean` is a running mean (the mean-pooled video embedding of the prefix). `extremes` is the
-    running per-dimension maximum and minimum side by side: each approaches its full-video value
+
+def running_extremes(features: np.ndarray) -> np.ndarray:
+    """Running per-dimension maximum and minimum side by side: each approaches its full-video value
     monotonically, so a success's distance to its own video never increases (it stays level only
-    while no dimension reaches a new extreme, e.g. in a pause). `last` keeps the current frame only
-    (the paper's pixel baseline).
-    """
+    while no dimension reaches a new extreme, e.g. in a pause)."""
+    return np.concatenate(
+        [np.maximum.accumulate(features, axis=0), np.minimum.accumulate(features, axis=0)], axis=1
+    )
+
+
+def running_mean_extremes(features: np.ndarray) -> np.ndarray:
+    """Mean and extremes side by side (mean + max pooling): the extremes' distance never grows, and
+    the mean still moves where the extremes are level."""
+    return np.concatenate([running_mean(features), running_extremes(features)], axis=1)
+
+
+# How per-step features (T, D) become prefix embeddings; `last` keeps the current frame only (the
+# paper's pixel baseline).
+AGGREGATIONS = {
+    "mean": running_mean,
+    "extremes": running_extremes,
+    "mean_extremes": running_mean_extremes,
+    "last": lambda features: features,
+}
+
+
+def causal_prefix_embeddings(features: np.ndarray, aggregation: str = "mean") -> np.ndarray:
+    """Embedding of the context [0..t] for every t from per-step features, in O(T)."""
     features = np.asarray(features, dtype=np.float64)
     if features.ndim != 2 or len(features) == 0:
         raise ValueError(f"features must be a non-empty (T, D) array, got shape {features.shape}")
-    if aggregation == "mean":
-        return np.cumsum(features, axis=0) / np.arange(1, len(features) + 1)[:, None]
-    if aggregation == "extremes":
-        return np.concatenate(
-            [np.maximum.accumulate(features, axis=0), np.minimum.accumulate(features, axis=0)],
-            axis=1,
+    if aggregation not in AGGREGATIONS:
+        raise ValueError(
+            f"Unknown aggregation {aggregation!r}; choose one of {list(AGGREGATIONS)}."
         )
-    if aggregation == "last":
-        return features
-    raise ValueError(f"Unknown aggregation {aggregation!r}; choose one of {AGGREGATIONS}.")
+    return AGGREGATIONS[aggregation](features)
 
 
 def distances(embeddings: np.ndarray, references: np.ndarray, metric: str = "l2") -> np.ndarray:

@@ -100,7 +100,7 @@ class ScoreConfig:
             )
         if self.encoder.aggregation not in (None, *AGGREGATIONS):
             raise ValueError(
-                f"--encoder.aggregation={self.encoder.aggregation!r} is not one of {AGGREGATIONS}."
+                f"--encoder.aggregation={self.encoder.aggregation!r} is not one of {list(AGGREGATIONS)}."
             )
         if not 0 <= self.progress.alpha <= 1:
             raise ValueError(f"--progress.alpha={self.progress.alpha} must be in [0, 1].")

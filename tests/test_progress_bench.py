@@ -36,7 +36,13 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
     )
     report = run_benchmark(cfg)
     saved = json.loads((tmp_path / "results" / "progress.json").read_text())
-    assert set(saved["encoders"]) == {"world_model", "world_model:extremes", "random_cnn", "pixel"}
+    assert set(saved["encoders"]) == {
+        "world_model",
+        "world_model:extremes",
+        "world_model:mean_extremes",
+        "random_cnn",
+        "pixel",
+    }
     for entry in saved["encoders"].values():
         avg = entry["metrics"]["average"]
         assert set(avg) >= {

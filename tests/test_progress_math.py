@@ -55,6 +55,22 @@ def test_extremes_make_a_success_progress_never_fall(features):
     assert progress[-1] == 1.0 and (np.diff(progress) >= -1e-12).all()
 
 
+def test_mean_extremes_keep_rising_through_a_pause():
+    """A pause (the grasp) leaves the extremes level; the mean beside them still moves."""
+    features = np.array([[0.0], [1.0], [2.0], [2.0], [2.0], [3.0]])
+    prefix = causal_prefix_embeddings(features, "mean_extremes")
+    np.testing.assert_allclose(
+        prefix,
+        np.c_[
+            causal_prefix_embeddings(features, "mean"),
+            causal_prefix_embeddings(features, "extremes"),
+        ],
+    )
+    extremes = causal_prefix_embeddings(features, "extremes")
+    assert (np.diff(success_progress(distances(extremes, extremes[-1:]))) == 0).sum() == 2
+    assert (np.diff(success_progress(distances(prefix, prefix[-1:]))) > 0).all()
+
+
 def test_prefix_embeddings_reject_bad_input():
     with pytest.raises(ValueError, match="non-empty"):
         causal_prefix_embeddings(np.zeros((0, 3)))

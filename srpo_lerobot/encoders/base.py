@@ -31,7 +31,7 @@ class EncoderConfig(draccus.ChoiceRegistry, abc.ABC):
     # torch device ("cpu", "cuda").
     device: str = "cpu"
     # How per-step features become prefix embeddings (progress.AGGREGATIONS: mean, extremes,
-    # last); None: the encoder's own (mean; pixel: last).
+    # mean_extremes, last); None: the encoder's own (mean; pixel: last).
     aggregation: str | None = None
 
     @property
