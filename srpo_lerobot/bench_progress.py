@@ -42,6 +42,8 @@ logger = logging.getLogger(__name__)
 
 METRIC_NAMES = ("SC", "Mono", "MMD", "JSD", "SMD", "GT_spearman_success", "GT_spearman_failure")
 SUCCESS_SHARE = 0.7  # the paper's 700 successes : 300 failures per task
+# Cumulative-context aggregations the perfect features are scored with (`last` is not cumulative).
+PERFECT_FEATURE_AGGREGATIONS = ("mean", "extremes", "mean_extremes")
 
 
 @dataclass
@@ -174,7 +176,7 @@ def perfect_feature_references(
         references[name] = {
             "features": state_keys(reader.meta) if name == "state" else ["sim.progress"]
         }
-        for aggregation in ("mean", "extremes"):
+        for aggregation in PERFECT_FEATURE_AGGREGATIONS:
             by_task: dict[str, list[tuple[Episode, np.ndarray]]] = {}
             for episode in loaded:
                 prefix = causal_prefix_embeddings(features(episode), aggregation)
@@ -259,7 +261,7 @@ def markdown_table(report: dict) -> str:
         cells = [f"{avg.get(m, float('nan')):.3f}" for m in METRIC_NAMES]
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {entry['frames_per_s']:.0f} |")
     for features, reference in report.get("perfect_features", {}).items():
-        for aggregation in ("mean", "extremes"):
+        for aggregation in PERFECT_FEATURE_AGGREGATIONS:
             avg = reference[aggregation]
             cells = [f"{avg.get(m, float('nan')):.3f}" for m in METRIC_NAMES]
             lines.append(

@@ -64,7 +64,7 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
     assert -1 <= perfect["state"]["mean"]["GT_spearman_failure"] <= 1
     # with the truth itself as the feature, a success's curve follows the truth
     assert perfect["ground_truth"]["mean"]["GT_spearman_success"] > 0.95
-    assert set(perfect["ground_truth"]) == {"features", "mean", "extremes"}
+    assert set(perfect["ground_truth"]) == {"features", "mean", "extremes", "mean_extremes"}
     assert (
         "| perfect features: ground_truth:mean |"
         in (tmp_path / "results" / "progress.md").read_text()
