@@ -176,10 +176,11 @@ def perfect_feature_references(
         references[name] = {
             "features": state_keys(reader.meta) if name == "state" else ["sim.progress"]
         }
+        per_step = [(episode, features(episode)) for episode in loaded]
         for aggregation in PERFECT_FEATURE_AGGREGATIONS:
             by_task: dict[str, list[tuple[Episode, np.ndarray]]] = {}
-            for episode in loaded:
-                prefix = causal_prefix_embeddings(features(episode), aggregation)
+            for episode, steps in per_step:
+                prefix = causal_prefix_embeddings(steps, aggregation)
                 by_task.setdefault(episode.task, []).append((episode, prefix))
             curves = []
             for eps in by_task.values():
@@ -252,21 +253,20 @@ def plot_curves(results: dict, truths: dict, path: Path, per_kind: int = 4) -> N
 
 
 def markdown_table(report: dict) -> str:
+    def row(label: str, average: dict, frames_per_s: str) -> str:
+        cells = [f"{average.get(m, float('nan')):.3f}" for m in METRIC_NAMES]
+        return f"| {label} | " + " | ".join(cells) + f" | {frames_per_s} |"
+
     lines = [
         "| encoder | " + " | ".join(METRIC_NAMES) + " | frames/s |",
         "|---" * (len(METRIC_NAMES) + 2) + "|",
     ]
     for name, entry in report["encoders"].items():
-        avg = entry["metrics"]["average"]
-        cells = [f"{avg.get(m, float('nan')):.3f}" for m in METRIC_NAMES]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {entry['frames_per_s']:.0f} |")
+        lines.append(row(name, entry["metrics"]["average"], f"{entry['frames_per_s']:.0f}"))
     for features, reference in report.get("perfect_features", {}).items():
         for aggregation in PERFECT_FEATURE_AGGREGATIONS:
-            avg = reference[aggregation]
-            cells = [f"{avg.get(m, float('nan')):.3f}" for m in METRIC_NAMES]
-            lines.append(
-                f"| perfect features: {features}:{aggregation} | " + " | ".join(cells) + " | - |"
-            )
+            label = f"perfect features: {features}:{aggregation}"
+            lines.append(row(label, reference[aggregation], "-"))
     return "\n".join(lines) + "\n"
 
 
