@@ -21,17 +21,17 @@ import draccus
 import numpy as np
 import torch
 
-from srpo_lerobot.atomic_files import write_json_atomically
-from srpo_lerobot.bench_online import initial_layouts
-from srpo_lerobot.encoders import make_encoder
-from srpo_lerobot.encoders.pixel import PixelEncoderConfig
-from srpo_lerobot.encoders.random_cnn import RandomCNNConfig
-from srpo_lerobot.encoders.world_model import WorldModelConfig
-from srpo_lerobot.metrics import spearman
-from srpo_lerobot.online import env_image_size
-from srpo_lerobot.rollouts import RolloutPlan, collect_rollouts, load_policy
-from srpo_lerobot.sim_workers import SimPool
-from srpo_lerobot.trajectory_rewards import trajectory_rewards
+from srpo_lerobot.benchmarks.online import initial_layouts
+from srpo_lerobot.eval.sim_pool import SimPool
+from srpo_lerobot.rewards.srpo.encoders import make_encoder
+from srpo_lerobot.rewards.srpo.encoders.pixel import PixelEncoderConfig
+from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
+from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
+from srpo_lerobot.rewards.srpo.metrics import spearman
+from srpo_lerobot.rewards.srpo.trajectory_rewards import trajectory_rewards
+from srpo_lerobot.rl.online.loop import env_image_size
+from srpo_lerobot.rl.online.rollouts import RolloutPlan, collect_rollouts, load_policy
+from srpo_lerobot.utils.atomic_files import write_json_atomically
 
 WORK = "outputs/bench_online/put_apple"
 

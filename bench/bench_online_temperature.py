@@ -19,11 +19,11 @@ import draccus
 import numpy as np
 import torch
 
-from srpo_lerobot.atomic_files import write_json_atomically
-from srpo_lerobot.bench_online import initial_layouts
-from srpo_lerobot.online import env_image_size
-from srpo_lerobot.rollouts import RolloutPlan, collect_rollouts, load_policy
-from srpo_lerobot.sim_workers import SimPool
+from srpo_lerobot.benchmarks.online import initial_layouts
+from srpo_lerobot.eval.sim_pool import SimPool
+from srpo_lerobot.rl.online.loop import env_image_size
+from srpo_lerobot.rl.online.rollouts import RolloutPlan, collect_rollouts, load_policy
+from srpo_lerobot.utils.atomic_files import write_json_atomically
 
 
 @dataclass

@@ -28,8 +28,8 @@ from sim_xarm7.bench import measure_speed
 from sim_xarm7.env import XArm7Env
 from sim_xarm7.experts import MODES, make_expert
 from sim_xarm7.tasks import TASKS
-from srpo_lerobot.atomic_files import write_json_atomically
-from srpo_lerobot.record import RecordConfig, RecordDatasetConfig, record
+from srpo_lerobot.datasets.recording import RecordConfig, RecordDatasetConfig, record
+from srpo_lerobot.utils.atomic_files import write_json_atomically
 
 RECORD_GOAL_REALTIME_FACTOR = 3.0  # issue 3: recording at least 3x real time with both cameras
 
@@ -100,7 +100,7 @@ def recording_throughput(cfg: BenchSimConfig) -> dict:
     Besides wall time (what this machine gave us, other users included), reports the CPU time it
     took: simulated seconds per (CPU seconds / cores) is the rate on that many otherwise idle cores.
     """
-    import srpo_lerobot.checkpointed_dataset  # noqa: F401  (LeRobot's import is not recording work)
+    import srpo_lerobot.datasets.checkpointed_dataset  # noqa: F401  (LeRobot's import is not recording work)
 
     cores = min(os.cpu_count() or 1, max(1, cfg.num_workers))
     with tempfile.TemporaryDirectory(prefix="bench_sim_") as tmp:

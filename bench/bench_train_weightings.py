@@ -27,18 +27,18 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.policies import PreTrainedPolicy, get_policy_class, make_pre_post_processors
 from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
 
-from srpo_lerobot.atomic_files import write_json_atomically
-from srpo_lerobot.per_sample_loss import PerSampleLossModel
-from srpo_lerobot.train import use_policy_frames_reader
-from srpo_lerobot.weighting import (
+from srpo_lerobot.datasets.progress_file import dataset_frames
+from srpo_lerobot.training.per_sample_loss import PerSampleLossModel
+from srpo_lerobot.training.trainer import use_policy_frames_reader
+from srpo_lerobot.training.weighting import (
     AWRConfig,
     RABCConfig,
     WeightingContext,
-    dataset_frames,
     effective_sample_size,
     get_weighting,
     success_episodes,
 )
+from srpo_lerobot.utils.atomic_files import write_json_atomically
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -70,7 +70,9 @@ def train(cfg: BenchTrainConfig, weighting: str) -> Path:
             f"--seed={cfg.seed}",
             "--log_freq=0",
         ]
-    subprocess.run([sys.executable, "-m", "srpo_lerobot.train", *args], check=True, cwd=REPO)
+    subprocess.run(
+        [sys.executable, "-m", "srpo_lerobot.scripts.train", *args], check=True, cwd=REPO
+    )
     return out / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
 
 

@@ -14,7 +14,7 @@ import matplotlib
 
 from sim_xarm7.recording import CAMERA_KEYS, EpisodePlan, EpisodeSimulator
 from sim_xarm7.tasks import TASKS
-from srpo_lerobot.atomic_files import write_atomically
+from srpo_lerobot.utils.atomic_files import write_atomically
 
 matplotlib.use("Agg")  # headless: before pyplot is imported
 import matplotlib.pyplot as plt

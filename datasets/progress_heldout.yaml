@@ -4,9 +4,9 @@
 # subsamples each task to 7:3).
 # Recorded for bench/results/progress.json at commit 3bd4ef3 (same episodes per task as the
 # first recording at b6a5f7f, when `all` meant these three tasks):
-#   python -m srpo_lerobot.record --config_path=datasets/progress_heldout.yaml \
+#   python -m srpo_lerobot.scripts.record --config_path=datasets/progress_heldout.yaml \
 #     --dataset.root=datasets/progress_heldout --num_workers=1
-#   python -m srpo_lerobot.bench progress --dataset.root=datasets/progress_heldout --seed=0
+#   python -m srpo_lerobot.scripts.bench progress --dataset.root=datasets/progress_heldout --seed=0
 task: fold_towel,put_apple,put_pear
 num_episodes: 100
 image_size: 96

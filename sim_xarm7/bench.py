@@ -18,7 +18,7 @@ import numpy as np
 from sim_xarm7.env import XArm7Env
 from sim_xarm7.experts import make_expert
 from sim_xarm7.model import CAMERAS
-from srpo_lerobot.atomic_files import write_json_atomically
+from srpo_lerobot.utils.atomic_files import write_json_atomically
 
 
 @dataclass

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from srpo_lerobot import bench_policy
-from srpo_lerobot.eval import wilson_interval
+from srpo_lerobot.benchmarks import policy as bench_policy
+from srpo_lerobot.eval.evaluate import wilson_interval
 
 
 def _run(monkeypatch: pytest.MonkeyPatch, work: Path, output: Path, *score_flags: str) -> dict:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from srpo_lerobot.demo import DemoConfig, Stage, plan, run_stage
+from srpo_lerobot.pipelines.demo import DemoConfig, Stage, plan, run_stage
 
 
 def _stage(tmp_path: Path, script: str, **kwargs) -> Stage:
@@ -88,7 +88,7 @@ def test_missing_recipe_is_refused_before_force_clears_the_outputs(tmp_path: Pat
     out.mkdir()
     (out / "report.md").write_text("an earlier run")
     result = subprocess.run(
-        [sys.executable, "-m", "srpo_lerobot.demo", f"--output_dir={out}", "--force=true",
+        [sys.executable, "-m", "srpo_lerobot.scripts.demo", f"--output_dir={out}", "--force=true",
          f"--policy_recipe={tmp_path / 'missing.yaml'}"],
         capture_output=True, text=True, check=False,
     )  # fmt: skip

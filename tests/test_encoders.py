@@ -13,11 +13,15 @@ import pytest
 import torch
 from progress_synthetic import session_dataset
 
-from srpo_lerobot.encoders import ENCODERS, make_encoder
-from srpo_lerobot.encoders.pixel import PixelEncoderConfig
-from srpo_lerobot.encoders.random_cnn import RandomCNNConfig
-from srpo_lerobot.encoders.world_model import WorldModelConfig, fit_world_model, vicreg_terms
-from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
+from srpo_lerobot.datasets.episodes import DatasetConfig, EpisodeReader
+from srpo_lerobot.rewards.srpo.encoders import ENCODERS, make_encoder
+from srpo_lerobot.rewards.srpo.encoders.pixel import PixelEncoderConfig
+from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
+from srpo_lerobot.rewards.srpo.encoders.world_model import (
+    WorldModelConfig,
+    fit_world_model,
+    vicreg_terms,
+)
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +117,7 @@ def test_world_model_missing_checkpoint_says_how_to_fit(tmp_path):
 
 
 def test_interrupted_fit_resumes_to_the_same_weights(checkpoint, reader, tmp_path, monkeypatch):
-    from srpo_lerobot.encoders import world_model
+    from srpo_lerobot.rewards.srpo.encoders import world_model
 
     cfg = WorldModelConfig(steps=40, batch_pairs=16, checkpoint_every=20)
     real_step = torch.optim.AdamW.step
@@ -190,7 +194,7 @@ def test_world_model_fits_on_stacked_cameras(reader, tmp_path):
 def test_fit_encoder_saves_where_either_flag_says_and_refuses_a_conflict(
     reader, tmp_path, monkeypatch, capsys
 ):
-    from srpo_lerobot import fit_encoder
+    from srpo_lerobot.scripts import fit_encoder
 
     def fit(*flags: str) -> None:
         argv = ["fit_encoder", f"--dataset.root={reader.root}", "--world_model.steps=2"]
@@ -218,7 +222,7 @@ def test_sigterm_stops_a_fit_like_ctrl_c(reader, tmp_path):
         [
             sys.executable,
             "-m",
-            "srpo_lerobot.fit_encoder",
+            "srpo_lerobot.scripts.fit_encoder",
             f"--dataset.root={reader.root}",
             f"--output_dir={out}",
             "--world_model.steps=100000",

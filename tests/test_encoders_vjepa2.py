@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from srpo_lerobot.encoders import make_encoder
-from srpo_lerobot.encoders.vjepa2 import VJEPA2Config
-from srpo_lerobot.progress import causal_prefix_embeddings
-from srpo_lerobot.score import ProgressConfig, prefix_embeddings
+from srpo_lerobot.rewards.srpo.encoders import make_encoder
+from srpo_lerobot.rewards.srpo.encoders.vjepa2 import VJEPA2Config
+from srpo_lerobot.rewards.srpo.progress import causal_prefix_embeddings
+from srpo_lerobot.rewards.srpo.scoring import ProgressConfig, prefix_embeddings
 
 
 @pytest.fixture(scope="module")

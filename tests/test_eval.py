@@ -20,8 +20,8 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from sim_xarm7.env import XArm7Env
 from sim_xarm7.recording import dataset_features
 from sim_xarm7.tasks import ENV_STATE_DIM
-from srpo_lerobot import eval as eval_module
-from srpo_lerobot.eval import PolicyPathConfig, SRPOEvalConfig, evaluate, wilson_interval
+from srpo_lerobot.eval.evaluate import PolicyPathConfig, SRPOEvalConfig, evaluate, wilson_interval
+from srpo_lerobot.scripts import eval as eval_script
 
 TASK = "put_apple"
 EPISODE_LENGTH = 12
@@ -229,7 +229,7 @@ def test_wilson_interval_known_values():
 def cli_error(monkeypatch, *args: str) -> str:
     monkeypatch.setattr(sys, "argv", ["srpo-eval", *args])
     with pytest.raises(SystemExit) as exit_info:
-        eval_module.main()
+        eval_script.main()
     return str(exit_info.value.code)
 
 

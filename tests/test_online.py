@@ -13,9 +13,11 @@ from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
 from safetensors.torch import load_file
 from test_srpo_tokens import one_torch_thread, save_tiny_checkpoint, tiny_config  # noqa: F401
 
-from srpo_lerobot.encoders import make_encoder
-from srpo_lerobot.encoders.random_cnn import RandomCNNConfig
-from srpo_lerobot.online import (
+from srpo_lerobot.eval.sim_pool import SimPool
+from srpo_lerobot.rewards.srpo.encoders import make_encoder
+from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
+from srpo_lerobot.rewards.srpo.trajectory_rewards import trajectory_rewards
+from srpo_lerobot.rl.online.loop import (
     DecisionBatch,
     OnlineConfig,
     env_image_size,
@@ -23,9 +25,7 @@ from srpo_lerobot.online import (
     score_rollouts,
     update_policy,
 )
-from srpo_lerobot.rollouts import RolloutPlan, collect_rollouts, load_policy
-from srpo_lerobot.sim_workers import SimPool
-from srpo_lerobot.trajectory_rewards import trajectory_rewards
+from srpo_lerobot.rl.online.rollouts import RolloutPlan, collect_rollouts, load_policy
 
 
 @pytest.fixture(scope="module")

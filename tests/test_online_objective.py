@@ -7,16 +7,16 @@ import numpy as np
 import pytest
 import torch
 
-from srpo_lerobot.clusters import ClusterConfig, fit_success_clusters
-from srpo_lerobot.grpo import (
+from srpo_lerobot.rewards.srpo.clusters import ClusterConfig, fit_success_clusters
+from srpo_lerobot.rewards.srpo.progress import FailureScale, distances, failure_progress
+from srpo_lerobot.rewards.srpo.trajectory_rewards import sim_progress_rewards, trajectory_rewards
+from srpo_lerobot.rl.online.grpo import (
     categorical_kl,
     clipped_surrogate,
     group_advantages,
     groups_in_success_band,
     token_weights,
 )
-from srpo_lerobot.progress import FailureScale, distances, failure_progress
-from srpo_lerobot.trajectory_rewards import sim_progress_rewards, trajectory_rewards
 
 
 def one_group(seed: int = 0):
@@ -175,7 +175,7 @@ def test_categorical_kl_is_exact_and_zero_for_identical_policies():
 
 
 def test_benchmark_counts_rounds_to_a_success_rate():
-    from srpo_lerobot.bench_online import rounds_to
+    from srpo_lerobot.benchmarks.online import rounds_to
 
     assert rounds_to([0.2, 0.5, 0.85, 0.95], 0.8) == 2
     assert rounds_to([0.2, 0.5, 0.85, 0.95], 0.9) == 3
@@ -187,8 +187,8 @@ def test_benchmark_counts_rounds_to_a_success_rate():
 
 
 def test_benchmark_summary_and_plot_from_a_round_log(tmp_path):
-    from srpo_lerobot.bench_online import THRESHOLDS, summarise, summarise_seeds
-    from srpo_lerobot.plots import plot_success_by_round
+    from srpo_lerobot.benchmarks.online import THRESHOLDS, summarise, summarise_seeds
+    from srpo_lerobot.viz.plots import plot_success_by_round
 
     timings = {"rollout": 2.0, "reward": 0.5, "update": 1.0, "checkpoint": 0.5}
     log = [
@@ -231,7 +231,7 @@ def test_benchmark_summary_and_plot_from_a_round_log(tmp_path):
 def test_benchmark_refuses_bad_methods_and_seeds_before_running(
     monkeypatch, tmp_path, flag, message
 ):
-    from srpo_lerobot import bench_online
+    from srpo_lerobot.benchmarks import online as bench_online
 
     monkeypatch.setattr("sys.argv", ["bench_online", flag, f"--work_dir={tmp_path}"])
     with pytest.raises(ValueError, match=message):

@@ -5,9 +5,9 @@ import json
 import pytest
 from progress_synthetic import session_dataset
 
-from srpo_lerobot.bench_progress import ProgressBenchConfig, balanced_episodes, run_benchmark
-from srpo_lerobot.encoders.world_model import WorldModelConfig
-from srpo_lerobot.episodes import DatasetConfig, EpisodeReader
+from srpo_lerobot.benchmarks.progress import ProgressBenchConfig, balanced_episodes, run_benchmark
+from srpo_lerobot.datasets.episodes import DatasetConfig, EpisodeReader
+from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
 
 
 @pytest.fixture(scope="module")
@@ -74,9 +74,9 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
 
 
 def test_scoring_is_measured_in_a_fresh_process(root, tmp_path):
-    from srpo_lerobot.bench_progress import measure_scoring
-    from srpo_lerobot.encoders.random_cnn import RandomCNNConfig
-    from srpo_lerobot.score import ScoreConfig
+    from srpo_lerobot.benchmarks.progress import measure_scoring
+    from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
+    from srpo_lerobot.rewards.srpo.scoring import ScoreConfig
 
     cfg = ScoreConfig(
         dataset=DatasetConfig(root=root, camera="observation.images.front"),

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from srpo_lerobot.advantages import (
+from srpo_lerobot.rewards.srpo.advantages import (
     AdvantageConfig,
     BinnedDeltaMoments,
     DeltaMoments,
@@ -14,8 +14,8 @@ from srpo_lerobot.advantages import (
     standardise,
     time_bins,
 )
-from srpo_lerobot.clusters import ClusterConfig, fit_success_clusters
-from srpo_lerobot.metrics import (
+from srpo_lerobot.rewards.srpo.clusters import ClusterConfig, fit_success_clusters
+from srpo_lerobot.rewards.srpo.metrics import (
     average_metrics,
     jensen_shannon,
     monotonicity,
@@ -24,7 +24,7 @@ from srpo_lerobot.metrics import (
     task_metrics,
     temporal_correlation,
 )
-from srpo_lerobot.progress import (
+from srpo_lerobot.rewards.srpo.progress import (
     FailureScale,
     causal_prefix_embeddings,
     distances,

@@ -28,15 +28,15 @@ from sim_xarm7.recording import (
     validate_mix,
 )
 from sim_xarm7.tasks import ENV_STATE_DIM, TASKS
-from srpo_lerobot.checkpointed_dataset import STATE_PATH, CheckpointedDataset
-from srpo_lerobot.record import (
+from srpo_lerobot.datasets.checkpointed_dataset import STATE_PATH, CheckpointedDataset
+from srpo_lerobot.datasets.recording import (
     RecordConfig,
     RecordDatasetConfig,
-    main,
     open_dataset,
     record,
     validate,
 )
+from srpo_lerobot.scripts.record import main
 
 # Small images keep rendering cheap. Failures run to the time limit (200 steps), so the tests use
 # few of them: with this seed and MIX the plans are clean, clean, grasp_miss.
@@ -209,7 +209,7 @@ def _start_cli(root: Path, *args: str) -> subprocess.Popen:
     command = [
         sys.executable,
         "-m",
-        "srpo_lerobot.record",
+        "srpo_lerobot.scripts.record",
         f"--dataset.root={root}",
         "--task=put_apple",
     ]

@@ -14,19 +14,19 @@ import pytest
 from safetensors.torch import load_file
 from test_eval import STATE_INPUTS, save_tiny_act
 
-from srpo_lerobot import retrain as retrain_module
-from srpo_lerobot import train as train_module
-from srpo_lerobot.encoders.random_cnn import RandomCNNConfig
-from srpo_lerobot.episodes import DatasetConfig
-from srpo_lerobot.eval import PolicyPathConfig, SRPOEvalConfig, evaluate, wilson_interval
-from srpo_lerobot.record import RecordConfig, RecordDatasetConfig, record
-from srpo_lerobot.score import (
+from srpo_lerobot.datasets.episodes import DatasetConfig
+from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME
+from srpo_lerobot.datasets.recording import RecordConfig, RecordDatasetConfig, record
+from srpo_lerobot.eval.evaluate import PolicyPathConfig, SRPOEvalConfig, evaluate, wilson_interval
+from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
+from srpo_lerobot.rewards.srpo.scoring import (
     SUMMARY_FILE,
     ScoreConfig,
     score_dataset,
     write_outputs,
 )
-from srpo_lerobot.weighting import PROGRESS_FILENAME
+from srpo_lerobot.scripts import retrain as retrain_script
+from srpo_lerobot.scripts import train as train_script
 
 TASK = "put_apple"
 EPISODE_LENGTH = 10
@@ -106,7 +106,7 @@ def first_run(tmp_path_factory) -> tuple[Path, Path, Path]:
     with pytest.MonkeyPatch.context() as monkeypatch:
         run_cli(
             monkeypatch,
-            train_module,
+            train_script,
             f"--dataset.root={base}",
             "--dataset.episodes=[0]",  # a subset: later rounds keep it and add the new episodes
             *TINY_ACT,
@@ -134,7 +134,7 @@ def test_rounds_merge_rescore_resume_and_keep_a_history(first_run, tmp_path, mon
     args = [f"--output_dir={out}", *RETRAIN]
     run_cli(
         monkeypatch,
-        retrain_module,
+        retrain_script,
         *args,
         f"--dataset.root={base}",
         f"--policy.path={start}",
@@ -183,7 +183,7 @@ def test_rounds_merge_rescore_resume_and_keep_a_history(first_run, tmp_path, mon
     # The next batch: the retrained policy's own rollouts; the history remembers where it is.
     own = rollouts(new_checkpoint, tmp_path / "own", seed=100)
     inputs[own] = tree_digest(own)
-    run_cli(monkeypatch, retrain_module, *args, f"--new_episodes=[{own}]")
+    run_cli(monkeypatch, retrain_script, *args, f"--new_episodes=[{own}]")
     rounds = json.loads((out / "retrain_history.json").read_text())["rounds"]
     assert [r["round"] for r in rounds] == [0, 1, 2]
     assert rounds[2]["dataset"]["episodes"] == 5 and rounds[2]["episodes_added"] == 2
@@ -193,7 +193,7 @@ def test_rounds_merge_rescore_resume_and_keep_a_history(first_run, tmp_path, mon
     assert {root: tree_digest(root) for root in inputs} == inputs  # no input modified
 
     with pytest.raises(SystemExit, match="already appended in round 2"):
-        run_cli(monkeypatch, retrain_module, *args, f"--new_episodes=[{own}]")
+        run_cli(monkeypatch, retrain_script, *args, f"--new_episodes=[{own}]")
 
 
 def test_bad_input_names_the_fix(first_run, tmp_path, monkeypatch):
@@ -202,7 +202,7 @@ def test_bad_input_names_the_fix(first_run, tmp_path, monkeypatch):
 
     def error(*args: str) -> str:
         with pytest.raises(SystemExit) as exit_info:
-            run_cli(monkeypatch, retrain_module, f"--output_dir={out}", *RETRAIN, *args)
+            run_cli(monkeypatch, retrain_script, f"--output_dir={out}", *RETRAIN, *args)
         return str(exit_info.value.code)
 
     assert "--new_episodes is empty" in error(f"--dataset.root={base}", f"--policy.path={start}")
@@ -229,7 +229,7 @@ def test_a_failed_round_is_finished_by_the_rerun(first_run, tmp_path, monkeypatc
     with pytest.raises(SystemExit) as exit_info:
         run_cli(
             monkeypatch,
-            retrain_module,
+            retrain_script,
             *args,
             f"--dataset.root={base}",
             f"--policy.path={start}",
@@ -241,7 +241,7 @@ def test_a_failed_round_is_finished_by_the_rerun(first_run, tmp_path, monkeypatc
     scored = (merged / PROGRESS_FILENAME).stat().st_mtime_ns
     assert len(json.loads((out / "retrain_history.json").read_text())["rounds"]) == 1
 
-    run_cli(monkeypatch, retrain_module, *args)
+    run_cli(monkeypatch, retrain_script, *args)
     rounds = json.loads((out / "retrain_history.json").read_text())["rounds"]
     assert [r["round"] for r in rounds] == [0, 1] and rounds[1]["train_step"] == 2 * STEPS
     assert (merged / PROGRESS_FILENAME).stat().st_mtime_ns == scored

@@ -12,12 +12,18 @@ import pandas as pd
 import pytest
 from progress_synthetic import session_dataset
 
-from srpo_lerobot import score
-from srpo_lerobot.encoders.pixel import PixelEncoderConfig
-from srpo_lerobot.encoders.random_cnn import RandomCNNConfig
-from srpo_lerobot.encoders.world_model import WorldModelConfig
-from srpo_lerobot.episodes import DatasetConfig, DatasetError
-from srpo_lerobot.score import ProgressConfig, ScoreConfig, score_dataset, write_outputs
+from srpo_lerobot.datasets.episodes import DatasetConfig, DatasetError
+from srpo_lerobot.rewards.srpo import scoring as score
+from srpo_lerobot.rewards.srpo.encoders.pixel import PixelEncoderConfig
+from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
+from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
+from srpo_lerobot.rewards.srpo.scoring import (
+    ProgressConfig,
+    ScoreConfig,
+    score_dataset,
+    write_outputs,
+)
+from srpo_lerobot.scripts import score as score_script
 
 COLUMNS = [
     "index",
@@ -59,7 +65,7 @@ def test_cli_writes_progress_files_without_touching_the_dataset(root, tmp_path, 
     monkeypatch.setattr(sys, "argv", ["srpo-score", f"--dataset.root={root}", "--encoder.type=world_model",
                                       "--encoder.steps=30", "--encoder.batch_pairs=16", f"--encoder.save_to={tmp_path / 'wm'}",
                                       f"--output_dir={tmp_path}", "--seed=0"])  # fmt: skip
-    score.main()
+    score_script.main()
     assert _tree_digest(root) == before
     df = pd.read_parquet(tmp_path / "srpo_progress.parquet")
     summary = json.loads((tmp_path / "srpo_progress.json").read_text())

@@ -20,14 +20,14 @@ from lerobot.datasets import LeRobotDataset
 from lerobot.policies import get_policy_class, make_policy, make_pre_post_processors
 from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
 
-from srpo_lerobot import train as train_module
+from srpo_lerobot.datasets.progress_file import PROGRESS_COLUMNS, PROGRESS_FILENAME
 from srpo_lerobot.policies.srpo_flow import (
     SRPOFlowConfig,
     SRPOFlowPolicy,
     make_srpo_flow_pre_post_processors,
 )
 from srpo_lerobot.policies.srpo_flow.processor_srpo_flow import HashedWordTokenizer
-from srpo_lerobot.weighting import PROGRESS_COLUMNS, PROGRESS_FILENAME
+from srpo_lerobot.scripts import train as train_script
 
 REPO = Path(__file__).resolve().parents[1]
 IMAGE_SIZE = 32
@@ -265,7 +265,7 @@ def test_srpo_train_writes_a_checkpoint_lerobot_loads_and_runs(tmp_path, monkeyp
         "--seed=0",
     ]
     monkeypatch.setattr(sys, "argv", argv)
-    train_module.main()
+    train_script.main()
 
     pretrained = out / "checkpoints" / "last" / "pretrained_model"
     train_config = json.loads((pretrained / "train_config.json").read_text())

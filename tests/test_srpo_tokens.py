@@ -11,14 +11,14 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.policies import make_pre_post_processors
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from srpo_lerobot.per_sample_loss import get_per_sample_loss
 from srpo_lerobot.policies.srpo_tokens import SRPOTokensConfig
 from srpo_lerobot.policies.srpo_tokens.modeling_srpo_tokens import (
     SRPOTokensPolicy,
     action_to_tokens,
     tokens_to_action,
 )
-from srpo_lerobot.rollouts import load_policy
+from srpo_lerobot.rl.online.rollouts import load_policy
+from srpo_lerobot.training.per_sample_loss import get_per_sample_loss
 
 FRONT, WRIST = "observation.images.front", "observation.images.wrist"
 

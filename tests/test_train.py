@@ -27,9 +27,11 @@ from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 from lerobot.processor import PolicyProcessorPipeline
 from safetensors.torch import load_file
 
-from srpo_lerobot import train as train_module
-from srpo_lerobot.per_sample_loss import PER_SAMPLE_LOSSES
-from srpo_lerobot.weighting import PROGRESS_FILENAME, WEIGHTINGS, ProgressFileError
+from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, ProgressFileError
+from srpo_lerobot.scripts import train as train_script
+from srpo_lerobot.training import trainer as train_module
+from srpo_lerobot.training.per_sample_loss import PER_SAMPLE_LOSSES
+from srpo_lerobot.training.weighting import WEIGHTINGS
 
 REPO = Path(__file__).resolve().parents[1]
 ENV_STATE_DIM = 6
@@ -147,7 +149,7 @@ def dataset_root(tmp_path_factory) -> Path:
 def run_train(monkeypatch, *args: str) -> None:
     """Run the srpo-train CLI in this process with `args`."""
     monkeypatch.setattr(sys, "argv", ["srpo-train", *args])
-    train_module.main()
+    train_script.main()
 
 
 def checkpoint_weights(out: Path, step: str = "last") -> dict[str, torch.Tensor]:
@@ -326,7 +328,7 @@ def test_accelerate_two_processes_write_the_single_process_checkpoint_format(
     run_train(monkeypatch, *args, f"--output_dir={single}")
     launch = [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu"]
     launch += ["--num_processes=2", "--num_machines=1", "--mixed_precision=no"]
-    launch += ["--dynamo_backend=no", "-m", "srpo_lerobot.train"]
+    launch += ["--dynamo_backend=no", "-m", "srpo_lerobot.scripts.train"]
     done = subprocess.run(
         [*launch, *args, f"--output_dir={multi}"], cwd=REPO, capture_output=True, text=True
     )
@@ -388,7 +390,7 @@ def test_weighted_sampling_run_resumes_exactly(dataset_root, tmp_path, monkeypat
 
 
 def test_weighted_frame_sampler_follows_the_weights_and_its_state() -> None:
-    from srpo_lerobot.weighting import WeightedFrameSampler
+    from srpo_lerobot.training.weighting import WeightedFrameSampler
 
     starts, ends = [0, 100], [100, 300]  # episode 1's frames weigh 4x episode 0's
     weights = lambda frames: np.where(frames < 100, 1.0, 4.0)  # noqa: E731

@@ -8,7 +8,7 @@ from lerobot.policies.act.modeling_act import ACTPolicy
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 
-from srpo_lerobot.per_sample_loss import (
+from srpo_lerobot.training.per_sample_loss import (
     PerSampleLossModel,
     get_per_sample_loss,
     masked_mean_per_sample,

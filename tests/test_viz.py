@@ -17,11 +17,11 @@ from PIL import Image
 from progress_synthetic import write_synthetic_dataset
 from rerun.experimental import RrdReader
 
-from srpo_lerobot.encoders.pixel import PixelEncoderConfig
-from srpo_lerobot.episodes import DatasetConfig, DatasetError
-from srpo_lerobot.score import ScoreConfig, score_dataset, write_outputs
-from srpo_lerobot.viz import VizConfig, visualize
-from srpo_lerobot.weighting import PROGRESS_FILENAME, ProgressFileError
+from srpo_lerobot.datasets.episodes import DatasetConfig, DatasetError
+from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, ProgressFileError
+from srpo_lerobot.rewards.srpo.encoders.pixel import PixelEncoderConfig
+from srpo_lerobot.rewards.srpo.scoring import ScoreConfig, score_dataset, write_outputs
+from srpo_lerobot.viz.rerun_views import VizConfig, visualize
 
 
 @pytest.fixture(scope="module")

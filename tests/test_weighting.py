@@ -10,15 +10,14 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from srpo_lerobot.weighting import (
+from srpo_lerobot.datasets.progress_file import ProgressFileError, load_progress
+from srpo_lerobot.training.weighting import (
     AWRConfig,
-    ProgressFileError,
     RABCConfig,
     WeightingContext,
     awr_weights,
     effective_sample_size,
     get_weighting,
-    load_progress,
     state_features,
     state_partition,
 )

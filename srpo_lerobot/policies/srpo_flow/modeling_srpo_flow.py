@@ -27,7 +27,7 @@ from lerobot.utils.constants import (
 )
 from torch import Tensor, nn
 
-from srpo_lerobot.per_sample_loss import PER_SAMPLE_LOSSES, masked_mean_per_sample
+from srpo_lerobot.training.per_sample_loss import PER_SAMPLE_LOSSES, masked_mean_per_sample
 
 from .configuration_srpo_flow import SRPOFlowConfig
 

@@ -1,8 +1,8 @@
 """`--policy.type=srpo_tokens`: importing this package registers the config with LeRobot and the
 policy's per-sample loss with srpo-train (`--policy.discover_packages_path=srpo_lerobot.policies.srpo_tokens`)."""
 
-from srpo_lerobot.per_sample_loss import PER_SAMPLE_LOSSES
 from srpo_lerobot.policies.srpo_tokens.configuration_srpo_tokens import SRPOTokensConfig
+from srpo_lerobot.training.per_sample_loss import PER_SAMPLE_LOSSES
 
 
 def tokens_per_sample_loss(policy, batch):

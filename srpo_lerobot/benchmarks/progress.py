@@ -1,0 +1,399 @@
+"""srpo-bench progress: the Progress Reward Benchmark (SRPO paper, appendix A) for every encoder.
+
+    python -m srpo_lerobot.scripts.bench progress --dataset.root=HELDOUT [--fit_root=TRAIN] --seed=0
+
+Per task, successes and failures are subsampled (seeded) to the paper's 7:3 ratio. Every encoder
+scores the same episodes through `score_dataset`; metrics are those of `srpo_lerobot.rewards.srpo.metrics`
+plus the Spearman correlation with the sim's ground-truth stage progress. Scoring throughput and
+peak memory are measured in fresh subprocesses at two dataset sizes (half and all episodes).
+Writes bench/results/progress.json, progress.md and progress_curves.png.
+"""
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from lerobot.configs import parser
+
+from srpo_lerobot.datasets.episodes import DatasetConfig, Episode, EpisodeReader
+from srpo_lerobot.datasets.progress_file import dataset_frames
+from srpo_lerobot.rewards.srpo.clusters import ClusterConfig, fit_success_clusters
+from srpo_lerobot.rewards.srpo.encoders import EncoderConfig
+from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig, fit_world_model
+from srpo_lerobot.rewards.srpo.metrics import JSD_BINS, metrics_by_task
+from srpo_lerobot.rewards.srpo.progress import (
+    FailureScale,
+    causal_prefix_embeddings,
+    distances,
+    success_progress,
+)
+from srpo_lerobot.rewards.srpo.scoring import (
+    ProgressConfig,
+    ScoreConfig,
+    failure_curve,
+    score_dataset,
+)
+from srpo_lerobot.training.weighting import state_features, state_keys
+from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
+from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
+
+logger = logging.getLogger(__name__)
+
+METRIC_NAMES = ("SC", "Mono", "MMD", "JSD", "SMD", "GT_spearman_success", "GT_spearman_failure")
+SUCCESS_SHARE = 0.7  # the paper's 700 successes : 300 failures per task
+# Cumulative-context aggregations the perfect features are scored with (`last` is not cumulative).
+PERFECT_FEATURE_AGGREGATIONS = ("mean", "extremes", "mean_extremes")
+
+
+@dataclass
+class ProgressBenchConfig:
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    # Dataset the world model is fitted on (self-supervised, labels unused); default: dataset.root.
+    fit_root: Path | None = None
+    # A fitted world-model checkpoint to use instead of fitting one.
+    world_model_path: str | None = None
+    world_model: WorldModelConfig = field(default_factory=WorldModelConfig)
+    # Encoder types; TYPE:AGGREGATION scores one with another aggregation (progress.AGGREGATIONS).
+    encoders: list[str] = field(
+        default_factory=lambda: [
+            "world_model",
+            "world_model:extremes",
+            "world_model:mean_extremes",
+            "random_cnn",
+            "pixel",
+        ]
+    )
+    # Local V-JEPA 2 folder; when given, `vjepa2` is benchmarked too.
+    vjepa2_path: str | None = None
+    # The paper's benchmark normalises failures per episode (appendix B: farthest prefix -> 0, zero
+    # distance -> 1); with the training reward (sigmoid of distances standardised over the task's
+    # failures) final failure values are spread alike for any encoder, which blinds MMD and SMD.
+    progress: ProgressConfig = field(
+        default_factory=lambda: ProgressConfig(failure_reward="episode_max")
+    )
+    output_dir: Path = Path("bench/results")
+    # Where fitted checkpoints and scratch outputs go.
+    work_dir: Path = Path("outputs/bench_progress")
+    # Measure throughput and peak memory in subprocesses at two dataset sizes.
+    measure_memory: bool = True
+    seed: int = 0
+
+
+def balanced_episodes(
+    reader: EpisodeReader, seed: int
+) -> tuple[list[int], dict[str, dict[str, int]]]:
+    """Per task, the largest seeded subsample with successes : failures = 7 : 3."""
+    rng = np.random.default_rng(seed)
+    by_task: dict[str, dict[bool, list[int]]] = {}
+    for ep_idx in reader.indices:
+        ep = reader.read(ep_idx, decode=False)
+        by_task.setdefault(ep.task, {True: [], False: []})[ep.success].append(ep_idx)
+    chosen, counts = [], {}
+    for task, groups in sorted(by_task.items()):
+        n_s, n_f = len(groups[True]), len(groups[False])
+        # largest (s, f) with s <= n_s, f <= n_f, s / (s + f) as close to 0.7 as the counts allow
+        f = min(n_f, int(np.floor(n_s * (1 - SUCCESS_SHARE) / SUCCESS_SHARE + 1e-9)))
+        s = min(n_s, round(f * SUCCESS_SHARE / (1 - SUCCESS_SHARE))) if f else n_s
+        if f == 0 and n_f:
+            f, s = n_f, min(n_s, round(n_f * SUCCESS_SHARE / (1 - SUCCESS_SHARE)))
+        picked = list(rng.choice(groups[True], s, replace=False)) + list(
+            rng.choice(groups[False], f, replace=False)
+        )
+        chosen += [int(i) for i in picked]
+        counts[task] = {
+            "successes": s,
+            "failures": f,
+            "available_successes": n_s,
+            "available_failures": n_f,
+        }
+    return sorted(chosen), counts
+
+
+def evaluate(result, truths: dict[int, np.ndarray | None]) -> dict:
+    """Per-task and averaged benchmark metrics of one scoring result."""
+    return metrics_by_task(
+        (
+            e["task"],
+            e["success"],
+            result.table["progress"][slice(*e["rows"])],
+            truths[e["episode_index"]],
+        )
+        for e in result.episodes
+    )
+
+
+def measure_scoring(cfg: ScoreConfig, episodes: list[int], work: Path) -> dict:
+    """Score `episodes` in a fresh interpreter; returns its frames/s and peak RSS."""
+    spec = {"dataset": {**asdict(cfg.dataset), "root": str(cfg.dataset.root), "episodes": episodes},
+            "encoder": cfg.encoder.type, "encoder_kwargs": asdict(cfg.encoder), "out": str(work),
+            "seed": cfg.seed}  # fmt: skip
+    code = (
+        "import json, resource, sys, time\n"
+        "from srpo_lerobot.rewards.srpo.encoders import EncoderConfig\n"
+        "from srpo_lerobot.datasets.episodes import DatasetConfig\n"
+        "from srpo_lerobot.rewards.srpo.scoring import ScoreConfig, score_dataset\n"
+        "spec = json.loads(sys.argv[1])\n"
+        "enc = EncoderConfig.get_choice_class(spec['encoder'])(**spec['encoder_kwargs'])\n"
+        "cfg = ScoreConfig(dataset=DatasetConfig(**spec['dataset']), encoder=enc,"
+        " output_dir=spec['out'], seed=spec['seed'])\n"
+        "r = score_dataset(cfg)\n"
+        "print(json.dumps({'frames': r.summary['counts']['frames'], 'episodes': r.summary['counts']['episodes'],"
+        " 'frames_per_s': r.summary['timings']['frames_per_s_scoring'],"
+        " 'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))\n"
+    )
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    out = subprocess.run(
+        [sys.executable, "-c", code, json.dumps(spec)],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def perfect_feature_references(
+    reader: EpisodeReader, episodes: list[int], cfg: ProgressConfig
+) -> dict[str, dict]:
+    """The benchmark's metrics when the per-step features are perfect rather than encoded: the
+    sim's privileged state (robot + objects), and the ground-truth stage progress itself (1-D).
+
+    Each is scored by the same construction as the encoders (causal prefix embedding, per
+    aggregation; successes vs their own video, failures vs the nearest success-cluster centre of
+    their task, normalised as `cfg.failure_reward`) and averaged over tasks like their rows. Not
+    encoders (they read the sim, not pixels) and not upper bounds (other features can score
+    higher): they show how far the construction itself goes when the features are right.
+    """
+    loaded = [reader.read(ep_idx, decode=False) for ep_idx in episodes]
+    state = state_features(reader.meta)
+    _, episode_of_row = dataset_frames(reader.meta)  # state's rows, in `index` order
+    feature_sets = {"state": lambda e: state[episode_of_row == e.episode_index]}
+    if all(e.ground_truth is not None for e in loaded):
+        feature_sets["ground_truth"] = lambda e: e.ground_truth[:, None]
+    references: dict[str, dict] = {}
+    for name, features in feature_sets.items():
+        references[name] = {
+            "features": state_keys(reader.meta) if name == "state" else ["sim.progress"]
+        }
+        per_step = [(episode, features(episode)) for episode in loaded]
+        for aggregation in PERFECT_FEATURE_AGGREGATIONS:
+            by_task: dict[str, list[tuple[Episode, np.ndarray]]] = {}
+            for episode, steps in per_step:
+                prefix = causal_prefix_embeddings(steps, aggregation)
+                by_task.setdefault(episode.task, []).append((episode, prefix))
+            curves = []
+            for eps in by_task.values():
+                videos = [prefix[-1] for episode, prefix in eps if episode.success]
+                if not videos:
+                    continue
+                centres = fit_success_clusters(np.stack(videos), "l2", ClusterConfig()).centres
+                finals = [distances(p[-1], centres)[0] for e, p in eps if not e.success]
+                scale = FailureScale.fit(np.array(finals)) if finals else None
+                for episode, prefix in eps:
+                    if episode.success:
+                        curve = success_progress(distances(prefix, prefix[-1:]))
+                    else:
+                        curve = failure_curve(distances(prefix, centres), scale, cfg)
+                    curves.append((episode.task, episode.success, curve, episode.ground_truth))
+            references[name][aggregation] = metrics_by_task(curves)["average"]
+    return references
+
+
+def encoder_config(
+    name: str, cfg: ProgressBenchConfig, world_model_path: str | None
+) -> EncoderConfig:
+    """The config of benchmark entry `name`: an encoder type, optionally `:AGGREGATION`."""
+    kind, _, aggregation = name.partition(":")
+    if kind == "world_model":
+        encoder = WorldModelConfig(**{**asdict(cfg.world_model), "path": world_model_path})
+    elif kind == "vjepa2":
+        encoder = EncoderConfig.get_choice_class("vjepa2")(path=cfg.vjepa2_path)
+    else:
+        encoder = EncoderConfig.get_choice_class(kind)()
+    encoder.aggregation = aggregation or None
+    return encoder
+
+
+def plot_curves(results: dict, truths: dict, path: Path, per_kind: int = 4) -> None:
+    """Sample progress curves, successes and failures, one row per encoder (ground truth dashed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(results)
+    fig, axes = plt.subplots(len(names), 2, figsize=(10, 2.6 * len(names)), squeeze=False)
+    for row, name in enumerate(names):
+        result = results[name]
+        for col, success in enumerate((True, False)):
+            ax = axes[row, col]
+            sample = [e for e in result.episodes if e["success"] == success][:per_kind]
+            for k, e in enumerate(sample):
+                colour = f"C{k}"
+                ax.plot(
+                    result.table["progress"][slice(*e["rows"])],
+                    color=colour,
+                    label=f"ep {e['episode_index']}",
+                )
+                if truths[e["episode_index"]] is not None:
+                    ax.plot(truths[e["episode_index"]], color=colour, ls="--", lw=0.8)
+            ax.set_title(
+                f"{name}: {'successes' if success else 'failures'} (dashed: sim ground truth)",
+                fontsize=9,
+            )
+            ax.set_ylim(-0.05, 1.05)
+            ax.set_xlabel("frame")
+            ax.legend(fontsize=6)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def markdown_table(report: dict) -> str:
+    def row(label: str, average: dict, frames_per_s: str) -> str:
+        cells = [f"{average.get(m, float('nan')):.3f}" for m in METRIC_NAMES]
+        return f"| {label} | " + " | ".join(cells) + f" | {frames_per_s} |"
+
+    lines = [
+        "| encoder | " + " | ".join(METRIC_NAMES) + " | frames/s |",
+        "|---" * (len(METRIC_NAMES) + 2) + "|",
+    ]
+    for name, entry in report["encoders"].items():
+        lines.append(row(name, entry["metrics"]["average"], f"{entry['frames_per_s']:.0f}"))
+    for features, reference in report.get("perfect_features", {}).items():
+        for aggregation in PERFECT_FEATURE_AGGREGATIONS:
+            label = f"perfect features: {features}:{aggregation}"
+            lines.append(row(label, reference[aggregation], "-"))
+    return "\n".join(lines) + "\n"
+
+
+def run_benchmark(cfg: ProgressBenchConfig) -> dict:
+    began = time.perf_counter()
+    reader = EpisodeReader(cfg.dataset)
+    episodes, counts = balanced_episodes(reader, cfg.seed)
+    truths = {i: reader.read(i, decode=False).ground_truth for i in episodes}
+    names = list(cfg.encoders) + (
+        ["vjepa2"] if cfg.vjepa2_path and "vjepa2" not in cfg.encoders else []
+    )
+    work = Path(cfg.work_dir)
+    world_model_path, fit_seconds = cfg.world_model_path, None
+    fit_root = str(cfg.fit_root or cfg.dataset.root)
+    if world_model_path is not None:
+        record = json.loads((Path(world_model_path) / "config.json").read_text())
+        fit_seconds, fit_root = record["fit_seconds"], record["dataset_root"]
+    if any(n.partition(":")[0] == "world_model" for n in names) and world_model_path is None:
+        fit_reader = EpisodeReader(
+            DatasetConfig(
+                **{
+                    **asdict(cfg.dataset),
+                    "root": cfg.fit_root or cfg.dataset.root,
+                    "episodes": None,
+                }
+            ),
+            require_labels=False,
+        )
+        t0 = time.perf_counter()
+        world_model_path = str(
+            fit_world_model(cfg.world_model, fit_reader, work / "world_model", seed=cfg.seed)
+        )
+        fit_seconds = time.perf_counter() - t0
+    report = {
+        "benchmark": "progress",
+        "command": " ".join(["python -m srpo_lerobot.scripts.bench progress", *sys.argv[1:]]),
+        "dataset": {"root": str(reader.root), "episodes": len(episodes), "per_task": counts},
+        "world_model": {
+            "checkpoint": world_model_path,
+            "fit_root": fit_root,
+            "fit_seconds": fit_seconds,
+        },
+        "metric_definitions": {
+            "SC": "mean per-success Spearman(frame index, progress)",
+            "Mono": "mean per-success share of steps with strictly increasing progress",
+            "MMD": "biased squared MMD of final progress, successes vs failures, RBF kernel, median-heuristic bandwidth",
+            "JSD": f"Jensen-Shannon divergence (nats) of all per-step progress values, successes vs failures, {JSD_BINS} equal bins on [0, 1]",
+            "SMD": "(mean_s - mean_f) / pooled std of final progress",
+            "GT_spearman_*": "mean per-episode Spearman(predicted progress, sim ground-truth stage progress)",
+        },
+        "seed": cfg.seed,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(),
+            "load_average_1min_at_start": os.getloadavg()[0],
+        },
+        "encoders": {},
+    }
+    report["perfect_features"] = perfect_feature_references(reader, episodes, cfg.progress)
+    results = {}
+    for name in names:
+        score_cfg = ScoreConfig(
+            dataset=DatasetConfig(**{**asdict(cfg.dataset), "episodes": episodes}),
+            encoder=encoder_config(name, cfg, world_model_path),
+            progress=cfg.progress,
+            output_dir=work / f"score_{name.replace(':', '_')}",
+            seed=cfg.seed,
+        )
+        result = score_dataset(score_cfg)
+        results[name] = result
+        entry = {
+            "metrics": evaluate(result, truths),
+            "frames_per_s": result.summary["timings"]["frames_per_s_scoring"],
+            "clusters": {t: v["references"] for t, v in result.summary["tasks"].items()},
+        }
+        if cfg.measure_memory and name == "world_model":
+            half = episodes[: max(1, len(episodes) // 2)]
+            entry["memory"] = {
+                "half": measure_scoring(score_cfg, half, work / "mem_half"),
+                "all": measure_scoring(score_cfg, episodes, work / "mem_all"),
+            }
+        report["encoders"][name] = entry
+        logger.info(
+            "%s: %s", name, {k: round(v, 3) for k, v in entry["metrics"]["average"].items()}
+        )
+    if "world_model" in report["encoders"]:
+        wm = report["encoders"]["world_model"]
+        avg = wm["metrics"]["average"]
+        goals = {
+            "SC>=0.99": avg["SC"] >= 0.99,
+            "Mono>=0.98": avg["Mono"] >= 0.98,
+            "GT_spearman_failure>=0.9": avg.get("GT_spearman_failure", float("nan")) >= 0.9,
+            "frames_per_s>=1000": wm["frames_per_s"] >= 1000,
+        }
+        if "pixel" in report["encoders"]:
+            pixel_smd = report["encoders"]["pixel"]["metrics"]["average"]["SMD"]
+            goals["SMD>=10x_pixel"] = avg["SMD"] >= 10 * pixel_smd
+        if "memory" in wm:
+            goals["memory_flat"] = (
+                wm["memory"]["all"]["peak_rss_mb"] <= 1.1 * wm["memory"]["half"]["peak_rss_mb"]
+            )
+        report["goals_met"] = goals
+    report["total_seconds"] = time.perf_counter() - began
+    out = Path(cfg.output_dir)
+    write_json_atomically(out / "progress.json", report, default=str)
+    write_text_atomically(
+        out / "progress.md",
+        f"# Progress Reward Benchmark\n\n`{report['command']}`\n\n" + markdown_table(report),
+    )
+    plot_curves(results, truths, out / "progress_curves.png")
+    return report
+
+
+@parser.wrap()
+def main(cfg: ProgressBenchConfig) -> None:
+    configure_logging()
+    stop_on_sigterm()
+    report = run_benchmark(cfg)
+    print(markdown_table(report))
+    print(json.dumps(report.get("goals_met", {}), indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,257 @@
+"""Stream a LeRobotDataset v3 one episode at a time: frame columns, outcome label and decoded video.
+
+Progress scoring touches every frame of every episode once; reading through LeRobot's own
+metadata and PyAV decoder, one episode in memory at a time, keeps memory flat in the dataset size.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+from lerobot.datasets.video_utils import decode_video_frames_pyav
+
+logger = logging.getLogger(__name__)
+
+CAMERA_PREFIX = "observation.images."  # LeRobot's image feature namespace
+FRAME_COLUMNS = ("index", "episode_index", "frame_index", "timestamp", "task_index")
+
+
+@dataclass
+class DatasetConfig:
+    """Where the episodes are and which labels to read from them."""
+
+    # Local dataset root (the folder holding meta/, data/, videos/).
+    root: Path | None = None
+    # Repo id recorded in the dataset; only used as a name, nothing is downloaded.
+    repo_id: str = "local/dataset"
+    # Camera whose video is encoded; several, comma-separated, are stacked on the channel axis
+    # (frames (T, H, W, 3 * cameras)), e.g. "observation.images.front,observation.images.wrist".
+    # A bare name ("wrist") means LeRobot's "observation.images.wrist".
+    camera: str = "observation.images.front"
+    # Per-episode success label: a meta/episodes column, or a bool frame feature (its last frame).
+    success_key: str = "success"
+    # Optional ground-truth progress frame feature (benchmarks only; missing is fine).
+    ground_truth_key: str = "sim.progress"
+    # Restrict to these episode indices (None = all).
+    episodes: list[int] | None = None
+
+    def __post_init__(self) -> None:
+        # one spelling downstream (cache keys, checkpoints): full feature keys
+        self.camera = ",".join(
+            c if "." in c else f"{CAMERA_PREFIX}{c}"
+            for c in (c.strip() for c in self.camera.split(","))
+            if c
+        )
+
+    @property
+    def cameras(self) -> list[str]:
+        return self.camera.split(",") if self.camera else []
+
+
+@dataclass
+class Episode:
+    """One episode's frames and labels, as read from the dataset."""
+
+    episode_index: int
+    task: str
+    success: bool  # False for every episode of a reader opened with require_labels=False
+    index: np.ndarray  # global frame index (int64, T)
+    frame_index: np.ndarray  # frame index within the episode (int64, T)
+    frames: np.ndarray | None = None  # uint8 (T, H, W, 3), None when not decoded
+    ground_truth: np.ndarray | None = None  # float32 (T,) sim progress, when the dataset has it
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def length(self) -> int:
+        return len(self.index)
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot be scored as asked; the message names the problem and the fix."""
+
+
+def load_metadata(cfg: DatasetConfig) -> LeRobotDatasetMetadata:
+    """Open a local dataset's metadata, with errors that say what is missing."""
+    if cfg.root is None:
+        raise DatasetError(
+            "No dataset given: pass --dataset.root=DIR (a LeRobotDataset v3 folder)."
+        )
+    root = Path(cfg.root)
+    if not (root / "meta" / "info.json").is_file():
+        raise DatasetError(
+            f"{root} is not a LeRobotDataset v3 folder (no meta/info.json); "
+            "pass --dataset.root pointing at the folder that holds meta/, data/ and videos/."
+        )
+    meta = LeRobotDatasetMetadata(cfg.repo_id, root=root)
+    for camera in cfg.cameras or [cfg.camera]:
+        if camera not in meta.video_keys:
+            raise DatasetError(
+                f"Camera {camera!r} is not a video feature of {root}; "
+                f"choose from {meta.video_keys} with --dataset.camera=... (comma-separated for several)"
+            )
+    shapes = {tuple(meta.features[c]["shape"]) for c in cfg.cameras}
+    if len(shapes) > 1:
+        raise DatasetError(
+            f"Cameras {cfg.cameras} have different image shapes {shapes}; stack only equal sizes."
+        )
+    return meta
+
+
+def dataset_fingerprint(meta: LeRobotDatasetMetadata) -> str:
+    """Hash of what identifies the data (info.json and the episode table), for checkpoint checks."""
+    digest = hashlib.sha256()
+    digest.update(json.dumps(meta.info.to_dict(), sort_keys=True, default=str).encode())
+    for name in ("episode_index", "length", "dataset_from_index", "dataset_to_index"):
+        digest.update(np.asarray(meta.episodes[name]).tobytes())
+    return digest.hexdigest()[:16]
+
+
+def _success_labels(meta: LeRobotDatasetMetadata, cfg: DatasetConfig) -> np.ndarray | None:
+    """Per-episode success from meta/episodes, or None when the key is a frame feature instead."""
+    if cfg.success_key in meta.episodes.column_names:
+        return np.asarray(meta.episodes[cfg.success_key], dtype=bool).reshape(-1)
+    if cfg.success_key in meta.features:
+        return None
+    candidates = [k for k in meta.features if "success" in k]
+    candidates += [k for k in meta.episodes.column_names if "success" in k]
+    raise DatasetError(
+        f"No success label {cfg.success_key!r} in {meta.root}: it is neither a meta/episodes column "
+        f"nor a frame feature. Point --dataset.success_key at the label "
+        f"(candidates found: {candidates or 'none'})."
+    )
+
+
+def episode_indices(meta: LeRobotDatasetMetadata, cfg: DatasetConfig) -> list[int]:
+    all_indices = [int(i) for i in meta.episodes["episode_index"]]
+    if cfg.episodes is None:
+        return all_indices
+    unknown = sorted(set(cfg.episodes) - set(all_indices))
+    if unknown:
+        raise DatasetError(
+            f"Episodes {unknown} are not in {meta.root} (it has 0..{len(all_indices) - 1})."
+        )
+    return list(cfg.episodes)
+
+
+class EpisodeReader:
+    """Iterates episodes, holding one data parquet file and one episode's video in memory."""
+
+    def __init__(self, cfg: DatasetConfig, require_labels: bool = True):
+        self.cfg = cfg
+        self.meta = load_metadata(cfg)
+        self.root = Path(self.meta.root)
+        self.labelled = True
+        try:
+            self.success = _success_labels(self.meta, cfg)
+        except DatasetError:
+            if require_labels:
+                raise
+            self.labelled, self.success = False, np.zeros(self.meta.total_episodes, dtype=bool)
+        self.tasks = {
+            int(i): str(t)
+            for t, i in zip(self.meta.tasks.index, self.meta.tasks["task_index"], strict=True)
+        }
+        self._table_path: Path | None = None
+        self._table = None
+        self._columns = list(FRAME_COLUMNS)
+        if self.success is None:
+            self._columns.append(cfg.success_key)
+        self.has_ground_truth = cfg.ground_truth_key in self.meta.features
+        if self.has_ground_truth:
+            self._columns.append(cfg.ground_truth_key)
+
+    @property
+    def indices(self) -> list[int]:
+        return episode_indices(self.meta, self.cfg)
+
+    def _episode_table(self, ep_idx: int) -> dict[str, np.ndarray]:
+        path = self.root / self.meta.get_data_file_path(ep_idx)
+        if path != self._table_path:
+            self._table = pq.read_table(path, columns=self._columns)
+            self._table_path = path
+            self._episode_column = self._table.column("episode_index").to_numpy()
+        rows = np.flatnonzero(self._episode_column == ep_idx)
+        part = self._table.take(rows)
+        return {
+            name: np.stack(part.column(name).to_numpy(zero_copy_only=False))
+            for name in self._columns
+        }
+
+    def read(self, ep_idx: int, decode: bool = True) -> Episode:
+        cols = self._episode_table(ep_idx)
+        length = len(cols["index"])
+        if length == 0:
+            raise DatasetError(
+                f"Episode {ep_idx} has no frames in {self.meta.get_data_file_path(ep_idx)}."
+            )
+        order = np.argsort(cols["frame_index"], kind="stable")
+        cols = {k: v[order] for k, v in cols.items()}
+        if self.success is not None:
+            success = bool(self.success[ep_idx])
+        else:
+            success = bool(np.asarray(cols[self.cfg.success_key]).reshape(length, -1)[-1, 0])
+        task = self.tasks[int(cols["task_index"][0])]
+        ground_truth = None
+        if self.has_ground_truth:
+            ground_truth = np.asarray(cols[self.cfg.ground_truth_key], dtype=np.float32).reshape(
+                length, -1
+            )[:, 0]
+        frames = self._decode(ep_idx, cols["timestamp"]) if decode else None
+        return Episode(
+            episode_index=ep_idx,
+            task=task,
+            success=success,
+            index=cols["index"].astype(np.int64),
+            frame_index=cols["frame_index"].astype(np.int64),
+            frames=frames,
+            ground_truth=ground_truth,
+        )
+
+    @property
+    def frame_shape(self) -> tuple[int, int, int]:
+        """Shape of one decoded frame: (H, W, 3 * number of cameras)."""
+        height, width, channels = self.meta.features[self.cfg.cameras[0]]["shape"]
+        return int(height), int(width), int(channels) * len(self.cfg.cameras)
+
+    def _decode(self, ep_idx: int, timestamps: np.ndarray) -> np.ndarray:
+        frames = [self._decode_camera(ep_idx, camera, timestamps) for camera in self.cfg.cameras]
+        return frames[0] if len(frames) == 1 else np.concatenate(frames, axis=-1)
+
+    def _decode_camera(self, ep_idx: int, key: str, timestamps: np.ndarray) -> np.ndarray:
+        ep = self.meta.episodes[ep_idx]
+        path = self.root / self.meta.get_video_file_path(ep_idx, key)
+        if not path.is_file():
+            raise DatasetError(f"Episode {ep_idx}: video {path} for {key} is missing.")
+        start = float(ep[f"videos/{key}/from_timestamp"])
+        query = [start + float(t) for t in timestamps]
+        try:
+            frames = decode_video_frames_pyav(
+                path, query, tolerance_s=0.5 / self.meta.fps, return_uint8=True
+            )
+        except Exception as err:  # PyAV raises several types for corrupt files
+            raise DatasetError(f"Episode {ep_idx}: cannot decode {path} ({key}): {err}") from err
+        return frames.permute(0, 2, 3, 1).numpy()
+
+    def __iter__(self) -> Iterator[Episode]:
+        for ep_idx in self.indices:
+            yield self.read(ep_idx)
+
+
+def read_frame_columns(root: Path, columns: list[str]) -> pd.DataFrame:
+    """Per-frame columns of a dataset's data files (plus `index`), sorted by the global `index`:
+    the one way the project reads raw frame data without decoding videos."""
+    files = sorted(Path(root).glob("data/*/*.parquet"))
+    if not files:
+        raise DatasetError(f"{root} has no data/*/*.parquet files: not a LeRobotDataset v3 folder")
+    wanted = ["index", *[c for c in columns if c != "index"]]
+    table = pd.concat(pd.read_parquet(f, columns=wanted) for f in files)
+    return table.sort_values("index", kind="stable").reset_index(drop=True)

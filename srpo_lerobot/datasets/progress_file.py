@@ -1,0 +1,66 @@
+"""The progress file (`srpo_progress.parquet`, written by srpo-score): its schema and the one
+reader that checks it describes the dataset it is used with (train, viz, benchmarks, demo)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from lerobot.datasets import LeRobotDatasetMetadata
+
+PROGRESS_FILENAME = "srpo_progress.parquet"
+PROGRESS_COLUMNS = (
+    "index",
+    "episode_index",
+    "frame_index",
+    "progress",
+    "delta",
+    "advantage",
+    "progress_sparse",
+    "progress_dense",
+)
+SCORE_HINT = "run `srpo-score --dataset.root={root}` on this dataset to (re)write it"
+
+
+class ProgressFileError(ValueError):
+    """The progress file is missing or does not describe the dataset being trained on."""
+
+
+def dataset_frames(meta: LeRobotDatasetMetadata) -> tuple[np.ndarray, np.ndarray]:
+    """Global frame `index` and `episode_index` of every frame, from the episode table."""
+    starts = np.asarray(meta.episodes["dataset_from_index"], dtype=np.int64)
+    ends = np.asarray(meta.episodes["dataset_to_index"], dtype=np.int64)
+    episodes = np.asarray(meta.episodes["episode_index"], dtype=np.int64)
+    index = np.concatenate([np.arange(s, e) for s, e in zip(starts, ends, strict=True)])
+    episode_index = np.repeat(episodes, ends - starts)
+    return index, episode_index
+
+
+def load_progress(path: Path, meta: LeRobotDatasetMetadata) -> pd.DataFrame:
+    """Read `srpo_progress.parquet`, sorted by `index`, after checking it matches the dataset."""
+    hint = SCORE_HINT.format(root=meta.root)
+    if not path.is_file():
+        raise ProgressFileError(f"No progress file at {path}: {hint}.")
+    progress = pd.read_parquet(path)
+    missing = [c for c in PROGRESS_COLUMNS if c not in progress.columns]
+    if missing:
+        raise ProgressFileError(f"{path} lacks columns {missing}: {hint}.")
+    progress = progress.sort_values("index", kind="stable").reset_index(drop=True)
+    index, episode_index = dataset_frames(meta)
+    if len(progress) != len(index):
+        raise ProgressFileError(
+            f"{path} has {len(progress)} rows but the dataset at {meta.root} has {len(index)} "
+            f"frames: it was scored on another dataset; {hint}."
+        )
+    if not (
+        np.array_equal(progress["index"].to_numpy(), index)
+        and np.array_equal(progress["episode_index"].to_numpy(), episode_index)
+    ):
+        raise ProgressFileError(
+            f"{path} has frame indices / episode indices that differ from the dataset at "
+            f"{meta.root}: it was scored on another dataset; {hint}."
+        )
+    if not np.isfinite(progress["advantage"].to_numpy()).all():
+        raise ProgressFileError(f"{path} has non-finite advantages: {hint}.")
+    return progress

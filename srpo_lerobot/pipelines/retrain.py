@@ -1,0 +1,415 @@
+"""srpo-retrain: offline batch retraining, one round per batch of new episodes.
+
+    python -m srpo_lerobot.scripts.retrain --output_dir=RETRAIN --dataset.root=DATA \
+        --policy.path=OUT/checkpoints/last/pretrained_model --new_episodes=[ROLLOUTS_1] \
+        --steps=1000 --eval.task=put_apple --seed=0          # first batch
+    python -m srpo_lerobot.scripts.retrain --output_dir=RETRAIN --new_episodes=[ROLLOUTS_2] \
+        --steps=1000 --eval.task=put_apple --seed=0          # every later batch
+
+A round (RETRAIN/round_XXX/) merges the previous round's training set with the new LeRobotDatasets
+(new srpo-record recordings, or srpo-eval --record_root rollouts) into a new dataset (inputs are
+never modified), re-scores it with srpo-score (success references recomputed from every success it
+now holds), continues the previous srpo-train run on it (`--resume`: same optimizer state and
+hyperparameters, `--steps` more steps) and evaluates the new checkpoint with srpo-eval on the same
+seeds every round. RETRAIN/retrain_history.json keeps one row per round; round 0 is the starting
+checkpoint's eval. Each stage's output is written atomically, so an interrupted round rerun with
+the same arguments redoes only what is missing.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lerobot.common.train_utils import load_training_step
+from lerobot.configs.train import TRAIN_CONFIG_NAME
+from lerobot.datasets import LeRobotDatasetMetadata
+from lerobot.datasets.aggregate import aggregate_datasets
+from lerobot.utils.constants import (
+    CHECKPOINTS_DIR,
+    LAST_CHECKPOINT_LINK,
+    PRETRAINED_MODEL_DIR,
+    TRAINING_STATE_DIR,
+)
+
+from srpo_lerobot.datasets.episodes import DatasetConfig
+from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME
+from srpo_lerobot.eval.evaluate import (
+    EVAL_INFO_FILENAME,
+    PolicyPathConfig,
+    SRPOEvalConfig,
+    checkpoint_path,
+    evaluate,
+)
+from srpo_lerobot.eval.evaluate import validate as validate_eval
+from srpo_lerobot.rewards.srpo.advantages import AdvantageConfig
+from srpo_lerobot.rewards.srpo.clusters import ClusterConfig
+from srpo_lerobot.rewards.srpo.encoders import EncoderConfig
+from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
+from srpo_lerobot.rewards.srpo.scoring import (
+    ProgressConfig,
+    ScoreConfig,
+    score_dataset,
+    write_outputs,
+)
+from srpo_lerobot.scripts.train import main as train_main
+from srpo_lerobot.utils.atomic_files import atomic_path, write_json_atomically
+
+logger = logging.getLogger(__name__)
+
+HISTORY_FILENAME = "retrain_history.json"
+PLAN_FILENAME = "round.json"
+
+
+@dataclass
+class RetrainDatasetConfig:
+    # First call only: the training set the starting checkpoint was trained on.
+    root: Path | None = None
+
+
+@dataclass
+class RetrainScoreConfig:
+    """srpo-score settings for every round (its dataset is each round's merged set)."""
+
+    encoder: EncoderConfig = field(default_factory=WorldModelConfig)
+    progress: ProgressConfig = field(default_factory=ProgressConfig)
+    clusters: ClusterConfig = field(default_factory=ClusterConfig)
+    advantage: AdvantageConfig = field(default_factory=AdvantageConfig)
+    # Camera whose video is encoded.
+    camera: str = "observation.images.front"
+    keep_cache: bool = False
+
+
+@dataclass
+class RetrainEvalConfig:
+    """srpo-eval of every round's checkpoint (same seeds every round, so rounds are paired)."""
+
+    task: str = "put_apple"
+    num_episodes: int = 20
+    num_workers: int = 2
+    num_videos: int = 2
+    # Step limit per episode; None keeps the task's own limit.
+    episode_length: int | None = None
+
+
+@dataclass
+class SRPORetrainConfig:
+    """One retraining round; the first call on an output_dir also names where training began."""
+
+    # Holds retrain_history.json and one round_XXX/ folder per round.
+    output_dir: Path | None = None
+    # LeRobotDataset folders to append in this round (same features, fps and robot as the set).
+    new_episodes: list[Path] = field(default_factory=list)
+    dataset: RetrainDatasetConfig = field(default_factory=RetrainDatasetConfig)
+    # First call only: the srpo-train checkpoint to continue (OUT/checkpoints/last/pretrained_model).
+    policy: PolicyPathConfig = field(default_factory=PolicyPathConfig)
+    # Training steps added per round.
+    steps: int = 1000
+    # Seeds scoring, training and evaluation.
+    seed: int = 0
+    # Extra srpo-train flags for every round, e.g. [--batch_size=32,--num_workers=2].
+    train_args: list[str] = field(default_factory=list)
+    score: RetrainScoreConfig = field(default_factory=RetrainScoreConfig)
+    eval: RetrainEvalConfig = field(default_factory=RetrainEvalConfig)
+
+
+def srpo_train_checkpoint(path: Path | None) -> Path:
+    """A pretrained_model folder srpo-train can resume (its train config and training state)."""
+    path = checkpoint_path(path)
+    missing = [
+        str(p)
+        for p in (path / TRAIN_CONFIG_NAME, path.parent / TRAINING_STATE_DIR)
+        if not p.exists()
+    ]
+    if missing:
+        raise FileNotFoundError(
+            f"{path} cannot be resumed: {', '.join(missing)} missing. Pass the "
+            f"{CHECKPOINTS_DIR}/{LAST_CHECKPOINT_LINK}/{PRETRAINED_MODEL_DIR} folder of an "
+            "srpo-train run (lerobot-train checkpoints of a plain save_pretrained lack the state)"
+        )
+    return path
+
+
+def training_step(checkpoint: Path) -> int:
+    return load_training_step(checkpoint.parent / TRAINING_STATE_DIR)
+
+
+def dataset_summary(root: Path) -> dict[str, Any]:
+    meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
+    episodes = meta.episodes
+    successes = sum(episodes["success"]) if "success" in episodes.column_names else None
+    return {
+        "root": str(root),
+        "episodes": meta.total_episodes,
+        "frames": meta.total_frames,
+        "successes": successes,
+    }
+
+
+def read_history(output_dir: Path) -> list[dict[str, Any]]:
+    path = output_dir / HISTORY_FILENAME
+    return json.loads(path.read_text())["rounds"] if path.is_file() else []
+
+
+def write_history(output_dir: Path, rounds: list[dict[str, Any]]) -> None:
+    write_json_atomically(output_dir / HISTORY_FILENAME, {"rounds": rounds})
+
+
+def eval_config(
+    cfg: SRPORetrainConfig, checkpoint: Path | None, output_dir: Path
+) -> SRPOEvalConfig:
+    return SRPOEvalConfig(
+        policy=PolicyPathConfig(path=checkpoint, device=cfg.policy.device),
+        task=cfg.eval.task,
+        num_episodes=cfg.eval.num_episodes,
+        seed=cfg.seed,
+        output_dir=output_dir,
+        num_workers=cfg.eval.num_workers,
+        num_videos=cfg.eval.num_videos,
+        episode_length=cfg.eval.episode_length,
+    )
+
+
+def run_eval(cfg: SRPORetrainConfig, checkpoint: Path, output_dir: Path) -> dict[str, Any]:
+    """srpo-eval of `checkpoint` into `output_dir`, reusing a finished one."""
+    info_path = output_dir / EVAL_INFO_FILENAME
+    if info_path.is_file():
+        return json.loads(info_path.read_text())
+    return evaluate(eval_config(cfg, checkpoint, output_dir))
+
+
+def history_row(
+    round_index: int,
+    dataset: Path,
+    sources: list[str],
+    checkpoint: Path,
+    eval_dir: Path,
+    eval_info: dict[str, Any],
+) -> dict[str, Any]:
+    agg = eval_info["aggregated"]
+    summary = dataset_summary(dataset)
+    return {
+        "round": round_index,
+        "dataset": summary,
+        "episodes_added": sum(dataset_summary(Path(s))["episodes"] for s in sources),
+        "sources": sources,
+        "checkpoint": str(checkpoint),
+        "train_step": training_step(checkpoint),
+        "eval": {
+            "task": eval_info["task"],
+            "num_episodes": agg["num_episodes"],
+            "successes": agg["successes"],
+            "success_rate": agg["success_rate"],
+            "success_rate_ci95": agg["success_rate_ci95"],
+            "mean_final_progress": agg["mean_final_progress"],
+            "eval_info": str(eval_dir / EVAL_INFO_FILENAME),
+        },
+    }
+
+
+def merge(sources: list[Path], destination: Path) -> None:
+    """LeRobot's dataset aggregation into a temp folder, renamed into place when complete."""
+    try:
+        with atomic_path(destination, suffix="") as tmp:
+            aggregate_datasets(
+                repo_ids=[f"local/{s.name}" for s in sources],
+                aggr_repo_id=f"local/{destination.parent.name}",
+                roots=sources,
+                aggr_root=tmp,
+            )
+    except ValueError as error:
+        raise ValueError(
+            f"cannot merge {[str(s) for s in sources]}: {error}. New episodes must be recorded "
+            "with the training set's features, image size, fps and robot type."
+        ) from error
+
+
+def score_config(cfg: SRPORetrainConfig, dataset: Path | None) -> ScoreConfig:
+    return ScoreConfig(
+        dataset=DatasetConfig(root=dataset, camera=cfg.score.camera),
+        encoder=cfg.score.encoder,
+        progress=cfg.score.progress,
+        clusters=cfg.score.clusters,
+        advantage=cfg.score.advantage,
+        seed=cfg.seed,
+        keep_cache=cfg.score.keep_cache,
+    )
+
+
+def score(cfg: SRPORetrainConfig, dataset: Path) -> None:
+    """srpo-score of the merged set, references recomputed from all of its successes."""
+    if not (dataset / PROGRESS_FILENAME).is_file():
+        write_outputs(score_dataset(score_config(cfg, dataset)), dataset)
+
+
+def run_srpo_train(args: list[str]) -> None:
+    """srpo-train's CLI in this process (LeRobot's config parser reads sys.argv itself)."""
+    saved_argv = sys.argv
+    sys.argv = ["srpo-train", *args]
+    try:
+        train_main()
+    except (Exception, SystemExit) as error:  # any failure of the sub-tool ends the round
+        raise RuntimeError(
+            f"srpo-train {' '.join(args)} failed ({error}); fix the cause and rerun srpo-retrain "
+            "with the same arguments to redo the round"
+        ) from error
+    finally:
+        sys.argv = saved_argv
+
+
+def training_episodes(previous: Path, previous_dataset: Path, dataset: Path) -> str:
+    """The --dataset.episodes of the continued run: the episodes the previous run trained on
+    (all, or its subset, which keeps its indices in the merged set) plus every appended one."""
+    episodes = json.loads((previous / TRAIN_CONFIG_NAME).read_text())["dataset"]["episodes"]
+    if episodes is None:
+        return "null"
+    start, stop = (dataset_summary(d)["episodes"] for d in (previous_dataset, dataset))
+    return "[" + ",".join(map(str, [*episodes, *range(start, stop)])) + "]"
+
+
+def train(
+    cfg: SRPORetrainConfig, previous: Path, previous_dataset: Path, dataset: Path, output_dir: Path
+) -> Path:
+    """Continue the srpo-train run of `previous` on `dataset` for `cfg.steps` more steps."""
+    target_step = training_step(previous) + cfg.steps
+    checkpoint = output_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
+    if checkpoint.is_dir() and training_step(checkpoint) == target_step:
+        return checkpoint
+    shutil.rmtree(output_dir, ignore_errors=True)
+    args = [
+        f"--config_path={previous / TRAIN_CONFIG_NAME}",
+        "--resume=true",
+        f"--dataset.root={dataset}",
+        f"--dataset.repo_id=local/{dataset.parent.name}",
+        f"--dataset.episodes={training_episodes(previous, previous_dataset, dataset)}",
+        f"--progress_path={dataset / PROGRESS_FILENAME}",
+        f"--steps={target_step}",
+        f"--output_dir={output_dir}",
+        f"--seed={cfg.seed}",
+        *cfg.train_args,
+    ]
+    logger.info("srpo-train %s", " ".join(args))
+    run_srpo_train(args)
+    return checkpoint
+
+
+def start(cfg: SRPORetrainConfig) -> list[dict[str, Any]]:
+    """The history so far; on the first call, round 0 (the starting checkpoint's eval)."""
+    rounds = read_history(cfg.output_dir)
+    if rounds:
+        first = rounds[0]
+        given = {"--dataset.root": cfg.dataset.root, "--policy.path": cfg.policy.path}
+        stored = {"--dataset.root": first["dataset"]["root"], "--policy.path": first["checkpoint"]}
+        for flag, value in given.items():
+            if value is not None and Path(value).resolve() != Path(stored[flag]).resolve():
+                raise ValueError(
+                    f"{cfg.output_dir} started from {flag}={stored[flag]}, not {value}; omit "
+                    f"{flag} to continue it, or choose a new --output_dir"
+                )
+        return rounds
+    if cfg.dataset.root is None or cfg.policy.path is None:
+        raise ValueError(
+            f"{cfg.output_dir} has no {HISTORY_FILENAME} yet: the first call needs --dataset.root "
+            "(the training set) and --policy.path (its srpo-train checkpoint)"
+        )
+    dataset, checkpoint = Path(cfg.dataset.root).resolve(), srpo_train_checkpoint(cfg.policy.path)
+    eval_dir = cfg.output_dir / "round_000" / "eval"
+    rounds = [
+        history_row(
+            0, dataset, [], checkpoint.resolve(), eval_dir, run_eval(cfg, checkpoint, eval_dir)
+        )
+    ]
+    write_history(cfg.output_dir, rounds)
+    return rounds
+
+
+def check_plan(round_dir: Path, plan: dict[str, Any]) -> None:
+    """An interrupted round may only be continued with the inputs its merged and scored dataset
+    came from (training flags may change: an unfinished training is redone)."""
+    path = round_dir / PLAN_FILENAME
+    plan = json.loads(json.dumps(plan, default=str))
+    if path.is_file():
+        stored = json.loads(path.read_text())
+        if stored != plan:
+            raise ValueError(
+                f"{round_dir} was started with other inputs ({stored}); rerun with those, or "
+                f"delete {round_dir} to start the round afresh"
+            )
+        return
+    round_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomically(path, plan)
+
+
+def validate(cfg: SRPORetrainConfig) -> list[Path]:
+    """Reject bad input before any work; returns the new episodes' roots."""
+    if cfg.output_dir is None:
+        raise ValueError("--output_dir is required (the folder of the retraining history)")
+    if not cfg.new_episodes:
+        raise ValueError("--new_episodes is empty; pass the LeRobotDataset folder(s) to append")
+    if cfg.steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {cfg.steps}")
+    score_config(cfg, None).validate()
+    validate_eval(eval_config(cfg, None, Path(cfg.output_dir)))
+    sources = [Path(s).resolve() for s in cfg.new_episodes]
+    for flag, root in [("--dataset.root", cfg.dataset.root)] + [
+        ("--new_episodes", s) for s in sources
+    ]:
+        if root is not None and not (Path(root) / "meta" / "info.json").is_file():
+            raise FileNotFoundError(
+                f"{flag}: {root} is not a LeRobotDataset (no meta/info.json); pass folders "
+                "written by srpo-record or srpo-eval --record_root"
+            )
+    return sources
+
+
+def retrain(cfg: SRPORetrainConfig) -> list[dict[str, Any]]:
+    """Run one round on `cfg.new_episodes`; returns the whole history."""
+    sources = validate(cfg)
+    cfg.output_dir = Path(cfg.output_dir)
+    cfg.output_dir.mkdir(parents=True, exist_ok=True)
+    rounds = start(cfg)
+    for row in rounds:
+        again = sorted(set(map(str, sources)) & set(row["sources"]))
+        if again:
+            raise ValueError(
+                f"{again} were already appended in round {row['round']}; pass only new episodes"
+            )
+    previous = rounds[-1]
+    round_index = previous["round"] + 1
+    round_dir = cfg.output_dir / f"round_{round_index:03d}"
+    previous_dataset, previous_checkpoint = (
+        Path(previous["dataset"]["root"]),
+        Path(previous["checkpoint"]),
+    )
+    check_plan(
+        round_dir,
+        {
+            "dataset": str(previous_dataset),
+            "new_episodes": [str(s) for s in sources],
+            "checkpoint": str(previous_checkpoint),
+            "seed": cfg.seed,
+            "score": asdict(cfg.score),
+        },
+    )
+    dataset = round_dir / "dataset"
+    if not dataset.is_dir():
+        logger.info(
+            "round %d: merging %s into %s", round_index, [previous_dataset, *sources], dataset
+        )
+        merge([previous_dataset, *sources], dataset)
+    logger.info("round %d: scoring %s", round_index, dataset)
+    score(cfg, dataset)
+    checkpoint = train(cfg, previous_checkpoint, previous_dataset, dataset, round_dir / "train")
+    eval_dir = round_dir / "eval"
+    eval_info = run_eval(cfg, checkpoint, eval_dir)
+    added = [str(s) for s in sources]
+    rounds.append(
+        history_row(round_index, dataset, added, checkpoint.resolve(), eval_dir, eval_info)
+    )
+    write_history(cfg.output_dir, rounds)
+    return rounds

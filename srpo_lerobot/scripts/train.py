@@ -1,0 +1,51 @@
+"""srpo-train: offline SRPO (one-step advantage-weighted regression) for LeRobot policies.
+
+Flags, checkpoint layout, optimizer presets, processors, sampler and `accelerate` scaling are
+LeRobot's own (`lerobot-train`); what differs is the loss: each sample's loss is weighted by a
+registered weighting (`srpo_lerobot.weighting`) looked up by the dataset `index`, and the loss is
+sum(w * l) / sum(w) over the global batch.
+
+    python -m srpo_lerobot.scripts.train --dataset.root=DIR --policy.type=act --weighting=awr \
+        --steps=N --output_dir=OUT --seed=S
+    python -m srpo_lerobot.scripts.train --resume=true --output_dir=OUT        # continue a run
+    accelerate launch --num_processes=2 -m srpo_lerobot.scripts.train ...      # several GPUs / machines
+"""
+
+import sys
+from pathlib import Path
+
+from lerobot.configs import parser
+from lerobot.configs.train import TRAIN_CONFIG_NAME
+from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
+
+from srpo_lerobot.training.trainer import train
+from srpo_lerobot.utils.cli import stop_on_sigterm
+
+
+def resume_argv(argv: list[str]) -> list[str]:
+    """`--resume=true --output_dir=OUT` resumes OUT's last checkpoint (LeRobot's --config_path)."""
+    if parser.parse_arg("resume", argv) not in ("true", "True", "1") or parser.parse_arg(
+        "config_path", argv
+    ):
+        return argv
+    output_dir = parser.parse_arg("output_dir", argv)
+    if output_dir is None:
+        raise ValueError("--resume=true needs --output_dir=OUT (the run to continue)")
+    config = Path(output_dir) / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
+    config = config / TRAIN_CONFIG_NAME
+    if not config.is_file():
+        raise FileNotFoundError(f"No checkpoint to resume: {config} does not exist")
+    return [*argv, f"--config_path={config}"]
+
+
+def main() -> None:
+    # The project's own policies (srpo_lerobot.policies.*) register their configs and losses.
+    parser.load_plugin("srpo_lerobot.policies")
+    # LeRobot's config parser reads sys.argv, so the resume shorthand is expanded in place.
+    sys.argv[1:] = resume_argv(sys.argv[1:])
+    stop_on_sigterm()
+    train()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,495 @@
+"""srpo-train: offline SRPO (one-step advantage-weighted regression) for LeRobot policies.
+
+Flags, checkpoint layout, optimizer presets, processors, sampler and `accelerate` scaling are
+LeRobot's own (`lerobot-train`); what differs is the loss: each sample's loss is weighted by a
+registered weighting (`srpo_lerobot.training.weighting`) looked up by the dataset `index`, and the loss is
+sum(w * l) / sum(w) over the global batch.
+
+    python -m srpo_lerobot.scripts.train --dataset.root=DIR --policy.type=act --weighting=awr \
+        --steps=N --output_dir=OUT --seed=S
+    python -m srpo_lerobot.scripts.train --resume=true --output_dir=OUT        # continue a run
+    accelerate launch --num_processes=2 -m srpo_lerobot.scripts.train ...      # several GPUs / machines
+"""
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import datasets
+import numpy as np
+import torch
+from lerobot.common.train_utils import (
+    get_step_checkpoint_dir,
+    load_training_batch_size,
+    load_training_num_processes,
+    load_training_state,
+    save_checkpoint,
+    should_save_checkpoint,
+)
+from lerobot.configs import parser
+from lerobot.configs.default import DatasetConfig
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.train import TrainPipelineConfig
+from lerobot.datasets import (
+    EpisodeAwareSampler,
+    LeRobotDataset,
+    LeRobotDatasetMetadata,
+    compute_sampler_state,
+)
+from lerobot.datasets.dataset_reader import DatasetReader
+from lerobot.datasets.factory import make_dataset
+from lerobot.optim.factory import make_optimizer_and_scheduler
+from lerobot.policies import make_policy, make_pre_post_processors
+from lerobot.scripts.lerobot_train import _dataloader_worker_kwargs
+from lerobot.utils.constants import (
+    CHECKPOINTS_DIR,
+    LAST_CHECKPOINT_LINK,
+    OBS_PREFIX,
+    PRETRAINED_MODEL_DIR,
+)
+from lerobot.utils.feature_utils import dataset_to_policy_features
+from lerobot.utils.random_utils import set_seed
+from lerobot.utils.utils import cycle, init_logging
+from tqdm import tqdm
+
+from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, dataset_frames
+from srpo_lerobot.training.per_sample_loss import PerSampleLossModel, get_per_sample_loss
+from srpo_lerobot.training.weighting import (
+    AWRConfig,
+    IndexedWeights,
+    RABCConfig,
+    WeightedFrameSampler,
+    WeightingContext,
+    effective_sample_size,
+    get_weighting,
+    success_episodes,
+)
+from srpo_lerobot.utils.atomic_files import atomic_path
+
+
+@dataclass
+class LocalDatasetConfig(DatasetConfig):
+    """A LeRobotDataset on local disk: `--dataset.root` is enough, nothing is downloaded."""
+
+    repo_id: str = ""  # defaults to local/<root folder name>
+    video_backend: str = "pyav"  # torchcodec cannot load on these machines
+
+
+@dataclass
+class SRPOTrainConfig(TrainPipelineConfig):
+    """lerobot-train's config plus the sample weighting and what it reads."""
+
+    dataset: LocalDatasetConfig = field(default_factory=LocalDatasetConfig)
+    # Sample weighting, one of srpo_lerobot.training.weighting.WEIGHTINGS: awr, awr_state, awr_trajectory,
+    # bc, filtered_bc, rabc.
+    weighting: str = "awr"
+    awr: AWRConfig = field(default_factory=AWRConfig)
+    rabc: RABCConfig = field(default_factory=RABCConfig)
+    # Per-frame progress / advantages; defaults to <dataset.root>/srpo_progress.parquet.
+    progress_path: Path | None = None
+    # Draw frames in proportion to their weight (plain mean loss) instead of weighting the loss
+    # of uniformly drawn frames: the same objective with full batches (WeightedFrameSampler).
+    # Only for weightings with a fixed weight per frame (all but rabc).
+    weighted_sampling: bool = False
+    # Observation features the policy reads (e.g. state only); None = all of the dataset's.
+    input_features: list[str] | None = None
+    num_workers: int = 0
+    log_freq: int = 100
+    save_freq: int = 1000
+    env_eval_freq: int = 0
+
+    def unsupported_options(self) -> dict[str, str]:
+        """lerobot-train options srpo-train does not implement, each with what to use instead."""
+        options = {
+            "--sample_weighting": (self.sample_weighting is not None, "use --weighting"),
+            "--env": (self.env is not None, "evaluate checkpoints with srpo-eval"),
+            "--peft": (self.peft is not None, "train the full policy"),
+            "--dataset.streaming": (self.dataset.streaming, "use a local dataset"),
+            "--dataset.eval_split / --eval_steps": (
+                self.dataset.eval_split > 0 or self.eval_steps > 0,
+                "evaluate checkpoints with srpo-eval",
+            ),
+            "--wandb.enable": (self.wandb.enable, "read the log / progress bar"),
+            "--save_checkpoint_to_hub / --policy.push_to_hub": (
+                self.save_checkpoint_to_hub
+                or (self.policy is not None and self.policy.push_to_hub and self.policy.repo_id),
+                "upload OUT/checkpoints/last/pretrained_model yourself",
+            ),
+        }
+        return {name: hint for name, (is_set, hint) in options.items() if is_set}
+
+    def validate(self) -> None:
+        weighting = get_weighting(self.weighting)
+        if self.weighted_sampling and not weighting.fixed_per_frame:
+            raise ValueError(
+                f"--weighted_sampling=true needs a fixed weight per frame; --weighting="
+                f"{self.weighting} computes its weights per batch: use --weighted_sampling=false"
+            )
+        if self.seed is None:
+            raise ValueError("--seed is required: runs must be reproducible")
+        unsupported = self.unsupported_options()
+        if unsupported:
+            raise ValueError(
+                "srpo-train does not support "
+                + "; ".join(f"{name} ({hint})" for name, hint in unsupported.items())
+            )
+        if self.policy is not None:
+            self.policy.push_to_hub = False  # nothing is uploaded (LeRobot's default is True)
+        super().validate()
+        if self.dataset.root is None:
+            raise ValueError("--dataset.root is required: the folder of a LeRobotDataset (v3)")
+        if not (Path(self.dataset.root) / "meta" / "info.json").is_file():
+            raise FileNotFoundError(
+                f"No LeRobotDataset at --dataset.root={self.dataset.root} (meta/info.json is "
+                "missing): record one with srpo-record, or fix the path."
+            )
+        if not self.dataset.repo_id:
+            self.dataset.repo_id = f"local/{Path(self.dataset.root).name}"
+        get_per_sample_loss(self.policy.type)
+        without_backbone_download(self.policy)
+        if self.progress_path is None:
+            self.progress_path = Path(self.dataset.root) / PROGRESS_FILENAME
+
+
+def without_backbone_download(policy: PreTrainedConfig) -> None:
+    """ACT/Diffusion default to ImageNet backbone weights, a download: default to none instead.
+
+    Diffusion then uses group norm (its batch norm is meant for pretrained statistics). An explicit
+    other choice of weights is kept.
+    """
+    fields = type(policy).__dataclass_fields__
+    if "pretrained_backbone_weights" not in fields:
+        return
+    default = fields["pretrained_backbone_weights"].default
+    if default is None or policy.pretrained_backbone_weights != default:
+        return
+    logging.info(f"pretrained_backbone_weights: {default} -> None (nothing is downloaded)")
+    policy.pretrained_backbone_weights = None
+    if "use_group_norm" in fields:
+        policy.use_group_norm = True
+
+
+def select_input_features(cfg: SRPOTrainConfig, meta: LeRobotDatasetMetadata) -> None:
+    """Restrict the policy's inputs to `cfg.input_features` (e.g. state only for fast CPU runs)."""
+    if cfg.input_features is None:
+        return
+    features = {
+        key: feature
+        for key, feature in dataset_to_policy_features(meta.features).items()
+        if key.startswith(OBS_PREFIX)
+    }
+    unknown = sorted(set(cfg.input_features) - set(features))
+    if unknown:
+        raise ValueError(
+            f"--input_features {unknown} are not in the dataset; it has: {', '.join(features)}"
+        )
+    cfg.policy.input_features = {key: features[key] for key in cfg.input_features}
+
+
+def _holds_numbers_only(feature) -> bool:
+    """Whether a `datasets` feature is a number or a (nested) list of numbers."""
+    if isinstance(feature, datasets.Value):
+        return feature.dtype not in ("string", "large_string")
+    inner = getattr(feature, "feature", None)
+    return inner is not None and _holds_numbers_only(inner)
+
+
+def _as_row_tensors(key: str, values: np.ndarray) -> torch.Tensor:
+    """A numeric column as the dtype LeRobot's per-row `torch.tensor(x)` gives (floats -> float32)."""
+    for kind, dtype in (
+        (np.bool_, torch.bool),
+        (np.integer, torch.int64),
+        (np.floating, torch.float32),
+    ):
+        if np.issubdtype(values.dtype, kind):
+            return torch.from_numpy(values).to(dtype)
+    raise TypeError(f"column {key} holds {values.dtype}, not numbers")
+
+
+class FramesInMemory:
+    """Stand-in for a reader's `hf_dataset` that serves single rows from columns held in memory.
+
+    Stock LeRobot reads every row and chunk through `datasets` (a deep copy of the features per
+    read): over three quarters of a state-only ACT step. Without images the columns are a few MB
+    for tens of thousands of frames; anything else goes to the real dataset.
+    """
+
+    def __init__(self, hf_dataset):
+        self.hf_dataset = hf_dataset
+        table = hf_dataset.with_format("numpy")[:]
+        self.columns = {key: _as_row_tensors(key, values) for key, values in table.items()}
+
+    def __getitem__(self, key):
+        if isinstance(key, int | np.integer):
+            return {name: column[key] for name, column in self.columns.items()}
+        return self.hf_dataset[key]
+
+    def __len__(self) -> int:
+        return len(self.hf_dataset)
+
+    def __getattr__(self, name: str):
+        if name == "hf_dataset":  # not set yet, e.g. while unpickling in a DataLoader worker
+            raise AttributeError(name)
+        return getattr(self.hf_dataset, name)
+
+
+class PolicyFramesReader(DatasetReader):
+    """LeRobot's frame reader, decoding only the videos the policy reads (none if state only),
+    with rows and action chunks served from memory when the data files hold numbers only."""
+
+    def __init__(self, video_keys: set[str], **reader_args):
+        super().__init__(**reader_args)
+        self.video_keys = video_keys
+
+    def load_and_activate(self) -> None:
+        super().load_and_activate()
+        if not all(map(_holds_numbers_only, self.hf_dataset.features.values())):
+            return  # images or strings in the data files: rows stay on disk
+        self.hf_dataset = FramesInMemory(self.hf_dataset)
+        episodes = self._meta.episodes
+        self.episode_bounds = dict(
+            zip(
+                episodes["episode_index"],
+                zip(episodes["dataset_from_index"], episodes["dataset_to_index"], strict=True),
+                strict=True,
+            )
+        )
+
+    def _get_query_indices(self, abs_idx: int, ep_idx: int):
+        if not isinstance(self.hf_dataset, FramesInMemory):
+            return super()._get_query_indices(abs_idx, ep_idx)
+        start, end = self.episode_bounds[ep_idx]
+        query_indices, padding = {}, {}
+        for key, deltas in self.delta_indices.items():
+            wanted = abs_idx + np.asarray(deltas)
+            query_indices[key] = np.clip(wanted, start, end - 1).tolist()
+            padding[f"{key}_is_pad"] = torch.from_numpy((wanted < start) | (wanted >= end))
+        return query_indices, padding
+
+    def _query_videos(self, query_timestamps: dict[str, list[float]], ep_idx: int) -> dict:
+        return super()._query_videos(query_timestamps, ep_idx) if query_timestamps else {}
+
+    def _query_hf_dataset(self, query_indices: dict[str, list[int]]) -> dict:
+        if not isinstance(self.hf_dataset, FramesInMemory):
+            return super()._query_hf_dataset(query_indices)
+        result = {}
+        for key, q_idx in query_indices.items():
+            if key in self._meta.video_keys:
+                continue
+            rows = (
+                q_idx
+                if self._absolute_to_relative_idx is None
+                else [self._absolute_to_relative_idx[idx] for idx in q_idx]
+            )
+            result[key] = self.hf_dataset.columns[key][rows]
+        return result
+
+    def _get_query_timestamps(self, current_ts, query_indices=None):
+        timestamps = super()._get_query_timestamps(current_ts, query_indices)
+        return {key: ts for key, ts in timestamps.items() if key in self.video_keys}
+
+
+def use_policy_frames_reader(dataset: LeRobotDataset, policy: PreTrainedConfig) -> None:
+    """Install `PolicyFramesReader`: skip cameras the policy ignores, chunks from memory."""
+    video_keys = set(dataset.meta.video_keys)
+    if dataset.image_transforms is None:  # image transforms expect every camera
+        video_keys &= set(policy.image_features)
+    dataset.reader = PolicyFramesReader(
+        video_keys,
+        meta=dataset.meta,
+        root=dataset.root,
+        episodes=dataset.episodes,
+        tolerance_s=dataset.tolerance_s,
+        video_backend=dataset._video_backend,
+        delta_timestamps=dataset.delta_timestamps,
+        image_transforms=dataset.image_transforms,
+        return_uint8=dataset._return_uint8,
+        depth_output_unit=dataset._depth_output_unit,
+    )
+    dataset.reader.load_and_activate()
+
+
+def make_processors(cfg: SRPOTrainConfig, dataset, device: torch.device):
+    """LeRobot's processors: fresh from dataset stats, or the checkpoint's own when resuming."""
+    if cfg.resume:
+        return make_pre_post_processors(
+            cfg.policy,
+            pretrained_path=str(cfg.policy.pretrained_path),
+            preprocessor_overrides={"device_processor": {"device": device.type}},
+        )
+    return make_pre_post_processors(cfg.policy, dataset_stats=dataset.meta.stats)
+
+
+def save_checkpoint_atomically(checkpoint_dir: Path, **checkpoint) -> None:
+    """LeRobot's `save_checkpoint` into a temp dir, then rename it and repoint `last`."""
+    with atomic_path(checkpoint_dir) as tmp_dir:
+        save_checkpoint(checkpoint_dir=tmp_dir, **checkpoint)
+    with atomic_path(checkpoint_dir.parent / LAST_CHECKPOINT_LINK) as tmp_link:
+        tmp_link.symlink_to(checkpoint_dir.name)
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss became NaN/inf; the run stops and keeps its last good checkpoint."""
+
+
+@parser.wrap()
+def train(cfg: SRPOTrainConfig) -> Path:
+    """Train `cfg.policy` with weighted per-sample losses; returns the last checkpoint dir."""
+    from accelerate import Accelerator
+    from accelerate.utils import DistributedDataParallelKwargs
+
+    cfg.validate()
+    # As lerobot-train: `--policy.use_amp` picks torch.autocast's default dtype for the device.
+    autocast_dtype = torch.get_autocast_dtype(torch.device(cfg.policy.device).type)
+    accelerator = Accelerator(
+        step_scheduler_with_optimizer=False,
+        mixed_precision={torch.bfloat16: "bf16", torch.float16: "fp16"}[autocast_dtype]
+        if cfg.policy.use_amp
+        else None,
+        kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)],
+        cpu=cfg.policy.device == "cpu",
+    )
+    init_logging(accelerator=accelerator)
+    is_main = accelerator.is_main_process
+    set_seed(cfg.seed, accelerator=accelerator)
+    device = accelerator.device
+
+    meta = LeRobotDatasetMetadata(cfg.dataset.repo_id, root=cfg.dataset.root)
+    weighting = get_weighting(cfg.weighting)
+    if weighting.successes_only:
+        wanted = set(cfg.dataset.episodes or meta.episodes["episode_index"])
+        cfg.dataset.episodes = sorted(wanted & set(success_episodes(meta)))
+    select_input_features(cfg, meta)
+    dataset = make_dataset(cfg)
+    policy = make_policy(cfg.policy, ds_meta=dataset.meta)
+    use_policy_frames_reader(dataset, policy.config)
+    preprocessor, postprocessor = make_processors(cfg, dataset, device)
+    optimizer, lr_scheduler = make_optimizer_and_scheduler(cfg, policy)
+    weighter = weighting.make(
+        WeightingContext(
+            meta=meta,
+            progress_path=Path(cfg.progress_path),
+            chunk_size=len(policy.config.action_delta_indices),
+            device=device,
+            awr=cfg.awr,
+            rabc=cfg.rabc,
+        )
+    )
+    if is_main:
+        logging.info(f"weighting {cfg.weighting}: {weighter.get_stats()}")
+
+    step = 0
+    sampler_args = dict(
+        episode_indices_to_use=dataset.episodes,
+        drop_n_last_frames=getattr(cfg.policy, "drop_n_last_frames", 0),
+        shuffle=True,
+        seed=cfg.seed,
+        absolute_to_relative_idx=dataset.absolute_to_relative_idx,
+    )
+    bounds = dataset.meta.episodes["dataset_from_index"], dataset.meta.episodes["dataset_to_index"]
+    if cfg.weighted_sampling:
+        sampler = WeightedFrameSampler(*bounds, weights_of=weighter.weights_of, **sampler_args)
+        frames, _ = dataset_frames(meta)  # the weight is in the draw: every loss counts once
+        weighter = IndexedWeights("sampled", frames, np.ones(len(frames)), device)
+    else:
+        sampler = EpisodeAwareSampler(*bounds, **sampler_args)
+    if cfg.resume:
+        step, optimizer, lr_scheduler = load_training_state(
+            cfg.checkpoint_path, optimizer, lr_scheduler
+        )
+        sampler.load_state_dict(
+            compute_sampler_state(
+                step,
+                len(sampler),
+                load_training_batch_size(cfg.checkpoint_path) or cfg.batch_size,
+                load_training_num_processes(cfg.checkpoint_path) or accelerator.num_processes,
+            )
+        )
+    dataloader = torch.utils.data.DataLoader(
+        dataset,
+        batch_size=cfg.batch_size,
+        sampler=sampler,
+        num_workers=cfg.num_workers,
+        generator=torch.Generator().manual_seed(cfg.seed),
+        pin_memory=device.type == "cuda",
+        drop_last=False,
+        **_dataloader_worker_kwargs(cfg),
+    )
+    model, optimizer, dataloader, lr_scheduler = accelerator.prepare(
+        PerSampleLossModel(policy), optimizer, dataloader, lr_scheduler
+    )
+    model.train()
+
+    checkpoints = cfg.output_dir / CHECKPOINTS_DIR
+
+    def save(at_step: int) -> None:
+        if is_main:
+            save_checkpoint_atomically(
+                get_step_checkpoint_dir(cfg.output_dir, cfg.steps, at_step),
+                step=at_step,
+                cfg=cfg,
+                policy=accelerator.unwrap_model(model).policy,
+                optimizer=optimizer,
+                scheduler=lr_scheduler,
+                preprocessor=preprocessor,
+                postprocessor=postprocessor,
+                num_processes=accelerator.num_processes,
+                batch_size=cfg.batch_size,
+            )
+        accelerator.wait_for_everyone()
+
+    progbar = tqdm(total=cfg.steps, initial=step, desc="srpo-train", disable=not is_main)
+    dl_iter = cycle(dataloader)
+    last_saved = step
+    while step < cfg.steps:
+        batch = next(dl_iter)
+        weights, _ = weighter.compute_batch_weights(batch)
+        for key in dataset.meta.camera_keys:
+            if key in batch and batch[key].dtype == torch.uint8:
+                batch[key] = batch[key].to(torch.float32) / 255.0
+        batch = preprocessor(batch)
+
+        with accelerator.autocast():
+            per_sample_loss, metrics = model(batch)
+        # Global weighted mean: DDP averages gradients over ranks, hence the num_processes factor.
+        all_weights = accelerator.gather(weights.detach())
+        weighted_sum = (weights * per_sample_loss).sum()
+        loss = weighted_sum * accelerator.num_processes / all_weights.sum().clamp_min(1e-12)
+        all_losses = accelerator.gather(loss.detach().reshape(1))
+        if not torch.isfinite(all_losses).all():
+            params_ok = all(torch.isfinite(p).all() for p in model.parameters())
+            if cfg.save_checkpoint and params_ok and step > last_saved:
+                save(step)  # weights after `step` finite updates are still good
+                last_saved = step
+            raise NonFiniteLossError(
+                f"non-finite loss {all_losses.tolist()} at step {step + 1}; stopped. Last good "
+                f"checkpoint: {checkpoints / LAST_CHECKPOINT_LINK if last_saved else 'none'}. "
+                "Lower --optimizer.lr or check the dataset / progress file."
+            )
+
+        accelerator.backward(loss)
+        max_norm = cfg.optimizer.grad_clip_norm if cfg.optimizer.grad_clip_norm > 0 else math.inf
+        grad_norm = accelerator.clip_grad_norm_(model.parameters(), max_norm)
+        optimizer.step()
+        optimizer.zero_grad()
+        if lr_scheduler is not None:
+            lr_scheduler.step()
+        step += 1
+
+        progbar.update(1)
+        progbar.set_postfix(
+            loss=f"{all_losses.mean().item():.4f}",
+            ess=f"{effective_sample_size(all_weights):.1f}/{len(all_weights)}",
+        )
+        if is_main and cfg.log_freq > 0 and step % cfg.log_freq == 0:
+            logging.info(
+                f"step {step} loss {all_losses.mean().item():.4f} grad_norm {grad_norm:.3f} "
+                f"ess {effective_sample_size(all_weights):.1f}/{len(all_weights)} {metrics}"
+            )
+        if cfg.save_checkpoint and should_save_checkpoint(step, cfg.save_freq, cfg.steps):
+            save(step)
+            last_saved = step
+    progbar.close()
+    accelerator.end_training()
+    return checkpoints / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR

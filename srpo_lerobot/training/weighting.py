@@ -1,0 +1,343 @@
+"""Per-sample loss weights for offline training, looked up by the dataset's global frame `index`.
+
+Registry `WEIGHTINGS`: `awr` (SRPO advantages, one-step AWR), `awr_state` (the same weights
+divided by each state's partition Z(s), estimated from neighbouring episodes), `awr_trajectory`
+(AWR on each episode's SRPO reward, the online stage's reward used offline), `bc` (all frames,
+weight 1), `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for
+comparison).
+Every weighter implements LeRobot's `SampleWeighter` interface, so the trainer treats them alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from lerobot.datasets import EpisodeAwareSampler, LeRobotDatasetMetadata
+from lerobot.utils.sample_weighting import SampleWeighter
+
+from srpo_lerobot.datasets.episodes import read_frame_columns
+from srpo_lerobot.datasets.progress_file import dataset_frames, load_progress
+
+
+@dataclass
+class AWRConfig:
+    """Advantage-weighted regression: w = min(exp(A / beta), max_weight) (AWR paper convention)."""
+
+    beta: float = 1.0
+    max_weight: float = 20.0
+    # Temperature of awr_trajectory, set from the policy benchmark's put_apple training data (not
+    # from success rates): 0.3 puts ~1 percent of the weight on failed episodes, 1.0 leaves 17 percent.
+    trajectory_beta: float = 0.3
+    # awr_state: Z(s_t) averages exp(A / beta) over frame t and the nearest frame of each of the
+    # `state_neighbours` episodes closest to s_t (its own excluded), in the standardised space of
+    # the dataset's observation.state (+ observation.environment_state when recorded).
+    state_neighbours: int = 20
+
+    def __post_init__(self) -> None:
+        for name in ("beta", "trajectory_beta"):
+            if not getattr(self, name) > 0:
+                raise ValueError(
+                    f"--awr.{name} must be > 0 (an AWR temperature), got {getattr(self, name)}"
+                )
+        if not self.max_weight > 0:
+            raise ValueError(f"--awr.max_weight must be > 0 (weight clip), got {self.max_weight}")
+        if self.state_neighbours < 1:
+            raise ValueError(
+                f"--awr.state_neighbours must be >= 1 (episodes that estimate Z(s)), got "
+                f"{self.state_neighbours}"
+            )
+
+
+@dataclass
+class RABCConfig:
+    """LeRobot RA-BC: thresholded progress increase over one action chunk."""
+
+    head_mode: str = "sparse"  # reads the `progress_<head_mode>` column
+    kappa: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.head_mode not in ("sparse", "dense"):
+            raise ValueError(
+                f"--rabc.head_mode must be 'sparse' or 'dense', got {self.head_mode!r}"
+            )
+
+
+@dataclass
+class WeightingContext:
+    """What a weighting may read: the dataset metadata, its progress file and the policy's chunk."""
+
+    meta: LeRobotDatasetMetadata
+    progress_path: Path
+    chunk_size: int
+    device: torch.device
+    awr: AWRConfig
+    rabc: RABCConfig
+
+
+def success_episodes(meta: LeRobotDatasetMetadata) -> list[int]:
+    """Episodes whose per-episode `success` metadata is true (as written by srpo-record)."""
+    if "success" not in meta.episodes.column_names:
+        raise ValueError(
+            f"The dataset at {meta.root} has no per-episode `success` column in meta/episodes; "
+            "record it with srpo-record, or use --weighting=bc."
+        )
+    episodes = [
+        int(ep)
+        for ep, ok in zip(meta.episodes["episode_index"], meta.episodes["success"], strict=True)
+        if ok
+    ]
+    if not episodes:
+        raise ValueError(f"The dataset at {meta.root} has no successful episode for filtered_bc.")
+    return episodes
+
+
+def awr_weights(advantage: np.ndarray, beta: float, max_weight: float) -> np.ndarray:
+    """min(exp(A / beta), max_weight); an overflow to inf is clipped like any large weight."""
+    with np.errstate(over="ignore"):
+        return np.minimum(np.exp(advantage / beta), max_weight)
+
+
+def effective_sample_size(weights: torch.Tensor | np.ndarray) -> float:
+    """Kish's effective sample size (sum w)^2 / sum w^2: how many equally weighted samples."""
+    w = torch.as_tensor(weights, dtype=torch.float64)
+    return float(w.sum() ** 2 / (w.square().sum()).clamp_min(1e-300))
+
+
+class IndexedWeights(SampleWeighter):
+    """A fixed weight per dataset frame, looked up by the batch's global `index`."""
+
+    def __init__(self, name: str, index: np.ndarray, weights: np.ndarray, device: torch.device):
+        self.name = name
+        table = torch.full((int(index.max()) + 1,), float("nan"), dtype=torch.float32)
+        table[torch.as_tensor(index)] = torch.as_tensor(weights, dtype=torch.float32)
+        self.table = table.to(device)
+        self.weights = weights
+
+    def compute_batch_weights(self, batch: dict) -> tuple[torch.Tensor, dict]:
+        weights = self.table[batch["index"].to(self.table.device, torch.long)]
+        if torch.isnan(weights).any():
+            raise KeyError(f"{self.name}: batch holds frame indices that have no weight")
+        return weights, {"mean_weight": float(weights.mean())}
+
+    def weights_of(self, index: np.ndarray) -> np.ndarray:
+        """The weight of each global frame `index` (for a sampler that draws by weight)."""
+        return self.table[torch.as_tensor(index, dtype=torch.long)].cpu().numpy()
+
+    def get_stats(self) -> dict:
+        return {
+            "type": self.name,
+            "num_frames": len(self.weights),
+            "ess_fraction": effective_sample_size(self.weights) / len(self.weights),
+        }
+
+
+class WeightedFrameSampler(EpisodeAwareSampler):
+    """LeRobot's episode-aware sampler, drawing each epoch's frames in proportion to a weight.
+
+    Drawing frame i with probability w_i / sum(w) and averaging the plain losses optimises the
+    same objective as sum(w l) / sum(w) over uniform draws, but every sample of a batch counts:
+    weighting the loss instead spends most of each batch on near-zero weights (AWR's effective
+    sample size is often 20-40 %). Draws are with replacement, a pure function of (seed, epoch)
+    like the parent's permutation, so `state_dict` / `compute_sampler_state` resume it exactly.
+    Equal weights keep the parent's shuffled order, so bc / filtered_bc runs are unchanged.
+    """
+
+    def __init__(self, *args, weights_of: Callable[[np.ndarray], np.ndarray], **kwargs):
+        super().__init__(*args, **kwargs)
+        lengths = np.diff(self._cum_lengths, prepend=0)
+        frames = np.concatenate(
+            [np.arange(s, s + n) for s, n in zip(self._starts, lengths, strict=True)]
+        )
+        weights = np.asarray(weights_of(frames), dtype=np.float64)
+        if not (np.isfinite(weights).all() and (weights >= 0).all() and weights.sum() > 0):
+            raise ValueError("weighted sampling needs finite, non-negative weights, not all zero")
+        self._uniform = bool(np.all(weights == weights[0]))
+        self._probabilities = torch.as_tensor(weights / weights.sum())
+
+    def _iter_epoch(self, epoch: int, start: int):
+        if self._uniform:
+            yield from super()._iter_epoch(epoch, start)
+            return
+        draws = torch.multinomial(
+            self._probabilities, self._num_frames, replacement=True,
+            generator=self._epoch_generator(epoch),
+        )  # fmt: skip
+        for k in range(start, self._num_frames):
+            yield self._frame_index(int(draws[k]))
+
+
+def step_advantages(progress: pd.DataFrame) -> np.ndarray:
+    """The progress file's per-step A_t (standardised progress increments, paper eq. 17)."""
+    return progress["advantage"].to_numpy()
+
+
+def trajectory_advantages(progress: pd.DataFrame) -> np.ndarray:
+    """Each frame's episode-level SRPO reward, standardised over all frames like A_t.
+
+    The reward is the episode's final progress: 1 for a success, alpha * sigmoid(z) for a
+    failure (its distance to the nearest success cluster), the reward online SRPO uses. Every
+    step of an episode shares it, so no phase of a successful episode is starved, where per-step
+    increments weight only the steps in which the progress model's value moves.
+    """
+    final = progress.groupby("episode_index")["progress"].transform("last").to_numpy()
+    return (final - final.mean()) / max(float(final.std()), 1e-8)
+
+
+STATE_FEATURES = ("observation.state", "observation.environment_state")
+
+
+def state_keys(meta: LeRobotDatasetMetadata) -> list[str]:
+    """The STATE_FEATURES the dataset records."""
+    return [k for k in STATE_FEATURES if k in meta.features]
+
+
+def state_features(meta: LeRobotDatasetMetadata) -> np.ndarray:
+    """Every frame's observation.state (+ observation.environment_state), sorted by `index` and
+    standardised per dimension: the space in which awr_state looks for neighbouring states.
+    Rows line up with `dataset_frames(meta)` (checked)."""
+    keys = state_keys(meta)
+    if not keys:
+        raise ValueError(f"The dataset at {meta.root} records none of {list(STATE_FEATURES)}")
+    table = read_frame_columns(meta.root, keys)
+    frames = len(dataset_frames(meta)[0])
+    if len(table) != frames:
+        raise ValueError(
+            f"The data files at {meta.root} hold {len(table)} frames, the episode table "
+            f"{frames}; the dataset is inconsistent (re-record it)"
+        )
+    features = np.concatenate([np.stack(table[k].to_numpy()) for k in keys], axis=1)
+    features = features.astype(np.float64)
+    bad = ~np.isfinite(features).all(axis=1)
+    if bad.any():
+        raise ValueError(
+            f"{int(bad.sum())} frames of the dataset at {meta.root} have non-finite {keys} "
+            f"(first: index {int(table['index'].to_numpy()[bad][0])}); re-record those episodes"
+        )
+    return (features - features.mean(0)) / np.maximum(features.std(0), 1e-6)
+
+
+def state_partition(
+    weights: np.ndarray, features: np.ndarray, episode_index: np.ndarray, neighbours: int
+) -> np.ndarray:
+    """Z(s_t) of AWR's target policy mu(a|s) exp(A / beta) / Z(s): the mean weight over frame t
+    and the nearest frame of each of the `neighbours` other episodes closest to s_t.
+
+    Without it, frame weights also reweight states: the steps where progress moves fast would
+    crowd out the rest, and a stalled episode's hundred near-identical frames would set their own
+    baseline. Frames must be sorted by episode (contiguous episodes)."""
+    weights = np.asarray(weights, dtype=np.float64)
+    starts = np.flatnonzero(np.r_[True, episode_index[1:] != episode_index[:-1]])
+    ends = np.r_[starts[1:], len(weights)]
+    own = np.repeat(np.arange(len(starts)), ends - starts)
+    k = min(neighbours, len(starts) - 1)
+    if k == 0:
+        return weights.copy()
+    x = torch.as_tensor(features, dtype=torch.float32)
+    squared = x.square().sum(1)
+    partition = np.empty(len(weights))
+    chunk = max(1, 2**25 // len(weights))  # ~128 MB of float32 distances at a time
+    for a in range(0, len(weights), chunk):
+        b = min(a + chunk, len(weights))
+        d = (squared[a:b, None] - 2 * x[a:b] @ x.T + squared[None]).numpy()
+        nearest_frame = np.stack(
+            [s + d[:, s:e].argmin(1) for s, e in zip(starts, ends, strict=True)], axis=1
+        )
+        nearest_distance = np.take_along_axis(d, nearest_frame, 1)
+        nearest_distance[np.arange(b - a), own[a:b]] = np.inf
+        chosen = np.argpartition(nearest_distance, k - 1, axis=1)[:, :k]
+        frames = np.take_along_axis(nearest_frame, chosen, 1)
+        partition[a:b] = (weights[a:b] + weights[frames].sum(1)) / (k + 1)
+    return partition
+
+
+AWR_WEIGHTINGS = ("awr", "awr_state", "awr_trajectory")
+
+
+def awr_frame_weights(
+    name: str, progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
+) -> np.ndarray:
+    """Per-frame weights of the AWR weighting `name` (one of AWR_WEIGHTINGS); `progress` sorted
+    by `index` and matching `meta`'s dataset."""
+    if name == "awr_trajectory":
+        return awr_weights(trajectory_advantages(progress), awr.trajectory_beta, awr.max_weight)
+    if name == "awr_state":
+        # exp(A / beta) unclipped (clipping before dividing by Z(s) would cap the contrast within
+        # a state); the exponent is capped only so that sums of weights stay finite
+        unclipped = np.exp(np.minimum(step_advantages(progress) / awr.beta, 50.0))
+        if STATE_FEATURES[0] not in meta.features:
+            raise ValueError(
+                f"--weighting=awr_state needs an `{STATE_FEATURES[0]}` feature, which the dataset "
+                f"at {meta.root} lacks; use --weighting=awr."
+            )
+        partition = state_partition(
+            unclipped,
+            state_features(meta),
+            progress["episode_index"].to_numpy(),
+            awr.state_neighbours,
+        )
+        return np.minimum(unclipped / partition, awr.max_weight)
+    return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)
+
+
+def make_awr(ctx: WeightingContext, name: str = "awr") -> SampleWeighter:
+    progress = load_progress(ctx.progress_path, ctx.meta)
+    weights = awr_frame_weights(name, progress, ctx.awr, ctx.meta)
+    return IndexedWeights(name, progress["index"].to_numpy(), weights, ctx.device)
+
+
+def make_awr_state(ctx: WeightingContext) -> SampleWeighter:
+    return make_awr(ctx, "awr_state")
+
+
+def make_awr_trajectory(ctx: WeightingContext) -> SampleWeighter:
+    return make_awr(ctx, "awr_trajectory")
+
+
+def make_uniform(ctx: WeightingContext) -> SampleWeighter:
+    index, _ = dataset_frames(ctx.meta)
+    return IndexedWeights("uniform", index, np.ones(len(index)), ctx.device)
+
+
+def make_rabc(ctx: WeightingContext) -> SampleWeighter:
+    from lerobot.rewards.sarm.rabc import RABCWeights
+
+    load_progress(ctx.progress_path, ctx.meta)  # same checks as awr before LeRobot reads it
+    return RABCWeights(
+        progress_path=ctx.progress_path,
+        chunk_size=ctx.chunk_size,
+        head_mode=ctx.rabc.head_mode,
+        kappa=ctx.rabc.kappa,
+        device=ctx.device,
+    )
+
+
+@dataclass(frozen=True)
+class Weighting:
+    """A registered weighting: how to build its weighter, whether it trains on successes only and
+    whether each frame has one fixed weight (what `--weighted_sampling` draws by)."""
+
+    make: Callable[[WeightingContext], SampleWeighter]
+    successes_only: bool = False
+    fixed_per_frame: bool = True
+
+
+WEIGHTINGS: dict[str, Weighting] = {
+    "awr": Weighting(make_awr),
+    "awr_state": Weighting(make_awr_state),
+    "awr_trajectory": Weighting(make_awr_trajectory),
+    "bc": Weighting(make_uniform),
+    "filtered_bc": Weighting(make_uniform, successes_only=True),
+    "rabc": Weighting(make_rabc, fixed_per_frame=False),  # weights from each batch's chunks
+}
+
+
+def get_weighting(name: str) -> Weighting:
+    """The registered weighting `name`, or an error listing the known ones."""
+    if name not in WEIGHTINGS:
+        raise ValueError(f"Unknown --weighting={name!r}; known weightings: {', '.join(WEIGHTINGS)}")
+    return WEIGHTINGS[name]
