@@ -21,6 +21,7 @@ from sim_xarm7.experts.pick_place import (
     Point,
     shifted,
 )
+from sim_xarm7.experts.registry import register_expert
 from sim_xarm7.experts.waypoints import FOREVER, Segment
 
 if TYPE_CHECKING:
@@ -44,6 +45,7 @@ class FoldTowelExpertConfig(PickPlaceConfig):
     drop_fraction: float = 0.5  # where along the arc the corner is let go (drop mode)
 
 
+@register_expert("fold_towel")
 class FoldTowelExpert(PickPlaceExpert):
     """One plan per expert mode for `FoldTowel`; reads the towel's corners from the task."""
 

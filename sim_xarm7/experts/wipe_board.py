@@ -21,6 +21,7 @@ from sim_xarm7.experts.pick_place import (
     Point,
     shifted,
 )
+from sim_xarm7.experts.registry import register_expert
 from sim_xarm7.experts.waypoints import FOREVER, Segment
 
 if TYPE_CHECKING:
@@ -40,6 +41,7 @@ class WipeBoardExpertConfig(PickPlaceConfig):
     drop_travel: float = 0.03  # how far toward the board the eraser slips out (drop mode)
 
 
+@register_expert("wipe_board")
 class WipeBoardExpert(PickPlaceExpert):
     """One plan per expert mode for `WipeBoard`; reads the board, dirt and eraser from the task."""
 

@@ -1,21 +1,18 @@
 """The Task base class every sim_xarm7 task implements, the task registry and shared scene helpers.
 
 A task owns everything task-specific (objects in the scene, layout randomisation, success and
-stage progress from sim state, the privileged object state, its scripted expert); `XArm7Env`
+stage progress from sim state, the privileged object state, the expert modes it supports; its
+scripted expert lives in `sim_xarm7.experts`, registered under the task's name); `XArm7Env`
 owns the arm, the cameras, stepping and the observation format. See docs/CONTRACTS.md.
 """
 
 from __future__ import annotations
 
 import abc
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import mujoco
 import numpy as np
-
-if TYPE_CHECKING:
-    from sim_xarm7.env import XArm7Env
-    from sim_xarm7.experts import Expert
 
 ENV_STATE_DIM = 64  # fixed length of observation["environment_state"] for every task
 TASKS: dict[str, type[Task]] = {}
@@ -43,7 +40,7 @@ class Task(abc.ABC):
 
     name: ClassVar[str]  # registry key, snake_case, e.g. "put_apple"
     stages: ClassVar[tuple[str, ...]]  # ordered stage names; reaching the last one is success
-    supported_modes: ClassVar[tuple[str, ...]]  # expert modes (sim_xarm7.experts) this task scripts
+    supported_modes: ClassVar[tuple[str, ...]]  # expert modes (sim_xarm7.modes) its expert plans
     episode_seconds: ClassVar[float] = 20.0  # TimeLimit, in simulated seconds
     supports_swap: ClassVar[bool] = (
         False  # whether swap_targets (mid-episode position swap) applies
@@ -115,10 +112,6 @@ class Task(abc.ABC):
     def keypoints(self) -> np.ndarray:
         """(K, 3) task points (where to grasp, where to put) that the env also reports relative to
         the TCP: learned policies generalise across layouts from these offsets, not raw poses."""
-
-    @abc.abstractmethod
-    def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> Expert:
-        """The scripted expert for `mode` (one of `supported_modes`)."""
 
     # Helpers shared by tasks -------------------------------------------------------------------
 

@@ -16,18 +16,13 @@ tips; MuJoCo's flex contacts cannot hold it reliably at this resolution and cost
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
-from sim_xarm7.experts import FAILURE_MODES, SUCCESS_MODES
 from sim_xarm7.model import ASSETS_DIR, FINGER_JOINTS, GRIPPER_ACTUATOR, GRIPPER_MAX_OPENING
+from sim_xarm7.modes import MODES
 from sim_xarm7.tasks.base import Task, register_task
-
-if TYPE_CHECKING:
-    from sim_xarm7.env import XArm7Env
-    from sim_xarm7.experts.fold_towel import FoldTowelExpert
 
 TOWEL = "towel"
 PINCH = "towel_pinch"
@@ -64,7 +59,7 @@ class FoldTowel(Task):
 
     name = "fold_towel"
     stages = ("reached", "grasped", "lifted", "over_corner", "placed")
-    supported_modes = SUCCESS_MODES + FAILURE_MODES
+    supported_modes = MODES
     episode_seconds = 15.0
     config = FoldTowelConfig()
 
@@ -254,8 +249,3 @@ class FoldTowel(Task):
 
     def keypoints(self) -> np.ndarray:
         return self.vertices()[[self.moved_corner, self.target_corner]]
-
-    def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> FoldTowelExpert:
-        from sim_xarm7.experts.fold_towel import FoldTowelExpert  # imports this module
-
-        return FoldTowelExpert(env, mode, rng)

@@ -7,16 +7,12 @@ With `swap_targets`, the target fruit and one distractor trade places once early
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
-from sim_xarm7.experts import FAILURE_MODES, SUCCESS_MODES
-from sim_xarm7.experts.pick_place import PickPlaceExpert, PickTarget
+from sim_xarm7.modes import MODES
 from sim_xarm7.tasks.base import FreeBody, Task, register_task, sample_layout
-
-if TYPE_CHECKING:
-    from sim_xarm7.env import XArm7Env
 
 WORKSPACE_X = (0.30, 0.58)
 WORKSPACE_Y = (-0.26, 0.26)
@@ -82,7 +78,7 @@ class PutFruit(Task):
 
     target_fruit: ClassVar[str]
     stages = ("reached", "grasped", "lifted", "over_plate", "placed")
-    supported_modes = SUCCESS_MODES + FAILURE_MODES
+    supported_modes = MODES
     episode_seconds = 20.0
     supports_swap = True
 
@@ -198,21 +194,6 @@ class PutFruit(Task):
 
     def keypoints(self) -> np.ndarray:
         return np.stack([self.grasp_point(), self.place_point(self.target_fruit)])
-
-    def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> PickPlaceExpert:
-        def pick(fruit: str) -> PickTarget:
-            return PickTarget(grasp=lambda: self.grasp_point(fruit), yaw=lambda: 0.0)
-
-        wrong = str(rng.choice(self.fruit_names[1:]))
-        carried = wrong if mode == "wrong_object" else self.target_fruit
-        return PickPlaceExpert(
-            env,
-            mode,
-            rng,
-            target=pick(self.target_fruit),
-            place=lambda: self.place_point(carried),
-            wrong_target=pick(wrong),
-        )
 
 
 @register_task

@@ -8,16 +8,11 @@ visual geoms, distinct at 96 px; the instruction names one card, drawn per episo
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sim_xarm7.experts import FAILURE_MODES, SUCCESS_MODES
-from sim_xarm7.experts.pick_place import PickPlaceExpert, PickTarget
+from sim_xarm7.modes import MODES
 from sim_xarm7.tasks.base import FreeBody, Task, register_task, sample_layout
-
-if TYPE_CHECKING:
-    from sim_xarm7.env import XArm7Env
 
 WORKSPACE_X = (0.30, 0.56)
 WORKSPACE_Y = (-0.26, 0.26)
@@ -99,7 +94,7 @@ CARDS = {
 class SelectCard(Task):
     name = "select_card"
     stages = ("reached", "grasped", "lifted", "raised")
-    supported_modes = SUCCESS_MODES + FAILURE_MODES
+    supported_modes = MODES
     episode_seconds = 15.0
 
     def scene_xml(self) -> str:
@@ -180,15 +175,3 @@ class SelectCard(Task):
         """The grasp point and a point 3 cm from it along the grasp yaw (the card's orientation)."""
         grasp, yaw = self.grasp_point(self.target), self.grasp_yaw(self.target)
         return np.stack([grasp, grasp + 0.03 * np.array([np.cos(yaw), np.sin(yaw), 0.0])])
-
-    def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> PickPlaceExpert:
-        def pick(card: FreeBody) -> PickTarget:
-            return PickTarget(
-                grasp=lambda: self.grasp_point(card), yaw=lambda: self.grasp_yaw(card)
-            )
-
-        others = [card for i, card in enumerate(self.cards) if i != self.target_index]
-        wrong = others[int(rng.integers(len(others)))]
-        return PickPlaceExpert(
-            env, mode, rng, target=pick(self.target), place=None, wrong_target=pick(wrong)
-        )

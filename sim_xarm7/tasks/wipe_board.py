@@ -17,18 +17,13 @@ nothing.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
-from sim_xarm7.experts import FAILURE_MODES, SUCCESS_MODES
 from sim_xarm7.model import ASSETS_DIR
+from sim_xarm7.modes import MODES
 from sim_xarm7.tasks.base import FreeBody, Task, register_task
-
-if TYPE_CHECKING:
-    from sim_xarm7.env import XArm7Env
-    from sim_xarm7.experts.wipe_board import WipeBoardExpert
 
 BOARD, ERASER, ERASER_PAD, GRASP_SITE, MARK_PREFIX = (
     "whiteboard",
@@ -68,7 +63,7 @@ class WipeBoard(Task):
 
     name = "wipe_board"
     stages = ("reached", "grasped", "wiping", "clean")
-    supported_modes = SUCCESS_MODES + FAILURE_MODES
+    supported_modes = MODES
     episode_seconds = 15.0
     config = WipeBoardConfig()
 
@@ -264,8 +259,3 @@ class WipeBoard(Task):
 
     def keypoints(self) -> np.ndarray:
         return np.stack([self.grasp_point(), self.dirt_centre()])
-
-    def make_expert(self, env: XArm7Env, mode: str, rng: np.random.Generator) -> WipeBoardExpert:
-        from sim_xarm7.experts.wipe_board import WipeBoardExpert  # imports this module
-
-        return WipeBoardExpert(env, mode, rng)
