@@ -4,7 +4,7 @@ Built on the generic pick expert (approach, descend, close, misses, stalls); wha
 carry: the corner travels on a half circle around the fold line (slightly inside the cloth's own
 radius so the cloth never pulls taut), which a straight lift-and-carry would not do without
 dragging the whole towel. The gripper closes along the diagonal, so a miss shifted outward along it closes on
-air beside the corner.
+air beside the corner. `near_miss` lays the corner down `near_miss_offset` short of the other one.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from sim_xarm7.experts.pick_place import (
     PickPlaceExpert,
     PickTarget,
     Point,
+    beside,
     shifted,
 )
 from sim_xarm7.experts.registry import register_expert
@@ -43,6 +44,7 @@ class FoldTowelExpertConfig(PickPlaceConfig):
     release_height: float = 0.012  # TCP above the target corner when opening
     retreat_height: float = 0.10
     drop_fraction: float = 0.5  # where along the arc the corner is let go (drop mode)
+    near_miss_offset: float = 0.07  # near_miss: lay the corner this far short of the other one
 
 
 @register_expert("fold_towel")
@@ -62,6 +64,8 @@ class FoldTowelExpert(PickPlaceExpert):
         moved, onto = task.moved_corner, task.target_corner
         # wrong_object folds the other side corner onto the instructed one.
         place = self._corner_point(moved if mode == "wrong_object" else onto)
+        if mode == "near_miss":  # the whole fold, laid down short of the other corner
+            place = beside(place, task.initial_vertices[moved], config.near_miss_offset)
         super().__init__(
             env,
             mode,

@@ -3,6 +3,10 @@
 The task supplies where to grasp (live TCP goal + yaw), where to release (or None: pick up and
 present), and for `wrong_object` where the wrong grasp is. Everything else (approach, close,
 lift, transit, release, retreat, and the scripted imperfections and failures) is shared.
+Operator styles: `slow` and `jitter` act on the whole follower (twice the steps; smoothed
+joint-target noise), `detour` bends the transport into a curve pulled sideways toward the
+workspace centre, `near_miss` releases the object `near_miss_offset` short of the place point
+(pick-only tasks: raises it below the success height and puts it back).
 """
 
 from __future__ import annotations
@@ -39,6 +43,16 @@ class PickPlaceConfig:
     timeout_slowdown: float = 0.25  # speed factor in timeout mode
     stall_fraction: tuple[float, float] = (0.3, 0.8)  # how far toward the object a stall gets
     speed_variation: float = 0.2  # each episode's speeds are scaled by U(1 - v, 1 + v)
+    slow_time_scale: float = 2.0  # slow mode: every move and hold takes this many times the steps
+    shake_std: float = 0.006  # rad, jitter mode: stationary std of the joint-target noise
+    shake_smoothing: float = 0.8  # jitter mode: step-to-step correlation of that noise
+    detour_bulge: tuple[float, float] = (0.2, 0.3)  # m, detour: sideways pull (peak offset: half)
+    detour_rise: float = 0.05  # m, detour: how much higher the pull point is than the carry
+    detour_lift: float = 0.03  # m, detour of a pick-only task: straight up before the curve
+    detour_low_height: float = 0.07  # m, TCP z cap of a pick-only task's curve (below success)
+    near_miss_offset: float = 0.15  # m, near_miss: release this far from the place point
+    near_miss_raise: float = 0.07  # m, near_miss of a pick-only task: TCP z it raises to
+    workspace_centre: tuple[float, float] = (0.44, 0.0)  # detours bend toward this (xy)
 
 
 @dataclass
@@ -73,7 +87,19 @@ class PickPlaceExpert:
                 )
             target = wrong_target
         self._start_tcp = env.task.tcp_position()
-        self.follower = WaypointFollower(env, self._plan(mode, target, place), rng)
+        self.follower = WaypointFollower(env, (), rng, **self._style(mode))
+        self.follower.extend(self._plan(mode, target, place))
+
+    def _style(self, mode: str) -> dict:
+        """Follower-wide imperfections: `slow` stretches every segment, `jitter` shakes the joints."""
+        if mode == "slow":
+            return {"time_scale": self.cfg.slow_time_scale}
+        if mode == "jitter":
+            return {
+                "joint_noise": self.cfg.shake_std,
+                "joint_noise_smoothing": self.cfg.shake_smoothing,
+            }
+        return {}
 
     def act(self, obs: dict | None = None) -> np.ndarray:
         return self.follower.act(obs)
@@ -180,10 +206,16 @@ class PickPlaceExpert:
                 Segment(drop_at, 0.0, min_steps=1, hold_steps=cfg.open_steps, name="drop"),
             ]
             gripper = 0.0
+        if mode == "near_miss":  # short of the goal, back toward where the object came from
+            place = beside(place, target.grasp(), cfg.near_miss_offset)
+            goal = shifted(place, height=None, z=cfg.carry_height)
+        via = None
+        if mode == "detour":
+            via = self._detour_via(carried(), goal())
         release = shifted(place, cfg.release_height)
         return [
             *plan,
-            Segment(goal, gripper, speed=cfg.speed, min_steps=8, name="carry"),
+            Segment(goal, gripper, speed=cfg.speed, min_steps=8, name="carry", via=via),
             Segment(release, gripper, speed=cfg.slow_speed * 2, name="lower"),
             Segment(release, 0.0, min_steps=1, hold_steps=cfg.open_steps, name="release"),
             Segment(goal, 0.0, speed=cfg.speed, name="retreat"),
@@ -209,10 +241,53 @@ class PickPlaceExpert:
                 Segment(low, 1.0, speed=cfg.slow_speed * speed, name="lift"),
                 self._hold("hesitate", FOREVER, 1.0, jitter=0.003),
             ]
+        if mode == "near_miss":  # raises it not quite high enough, then puts it back
+            too_low = shifted(target.grasp, height=None, z=cfg.near_miss_raise)
+            down = target.grasp()
+            down[2] += 0.005
+            return [
+                Segment(too_low, 1.0, speed=cfg.slow_speed * 2, name="raise"),
+                self._hold("present", cfg.open_steps * 2, 1.0),
+                Segment(down, 1.0, speed=cfg.slow_speed, name="set_down"),
+                Segment(down, 0.0, min_steps=1, hold_steps=cfg.open_steps, name="release"),
+                Segment(raised(), 0.0, speed=cfg.slow_speed * 2, name="retreat"),
+                self._hold("done", FOREVER, 0.0),
+            ]
         plan = [Segment(raised, 1.0, speed=cfg.slow_speed * 2, name="raise")]
         if mode == "pause":
             plan.insert(0, self._pause(1.0))
+        if mode == "detour":  # up a little, then swing sideways on a curve while rising
+            start = target.grasp()
+            low = start + np.array([0.0, 0.0, cfg.detour_lift])
+            end = raised()
+            via = self._detour_via(low, end, z_cap=cfg.detour_low_height)
+            plan = [
+                Segment(low, 1.0, speed=cfg.slow_speed, name="lift"),
+                Segment(end, 1.0, speed=cfg.slow_speed * 2, name="raise", via=via),
+            ]
         return [*plan, self._hold("present", FOREVER, 1.0)]
+
+    def _detour_via(
+        self, start: np.ndarray, end: np.ndarray, z_cap: float | None = None
+    ) -> np.ndarray:
+        """Bezier pull point for a detour from `start` to `end`: sideways of their midpoint (the
+        side toward the workspace centre, or either side for a vertical move), raised by
+        `detour_rise`, or at `z_cap` when given (a pick-only task must not succeed mid-curve)."""
+        cfg = self.cfg
+        middle = (start + end) / 2
+        along = end[:2] - start[:2]
+        if np.linalg.norm(along) < 0.02:  # a vertical move: bend toward the workspace centre
+            side = np.asarray(cfg.workspace_centre) - middle[:2]
+        else:
+            side = np.array([-along[1], along[0]])
+            if np.dot(side, np.asarray(cfg.workspace_centre) - middle[:2]) < 0:
+                side = -side
+        norm = np.linalg.norm(side)
+        side = side / norm if norm > 1e-6 else np.array([0.0, 1.0])
+        via = middle.copy()
+        via[:2] += self.rng.uniform(*cfg.detour_bulge) * side
+        via[2] = max(start[2], end[2]) + cfg.detour_rise if z_cap is None else z_cap
+        return via
 
     def _stall_plan(self, target: PickTarget) -> list[Segment]:
         """Head part of the way toward the object, then hesitate in place until time runs out."""
@@ -227,6 +302,18 @@ class PickPlaceExpert:
             Segment(partway, 0.0, target.yaw(), self.cfg.speed, min_steps=12, name="approach"),
             self._hold("stall", FOREVER, 0.0, jitter=0.003),
         ]
+
+
+def beside(place: Point, toward: np.ndarray, distance: float) -> Point:
+    """A live goal: `place()` moved `distance` (xy) toward the point `toward`."""
+
+    def goal() -> np.ndarray:
+        p = np.array(place(), dtype=float)
+        direction = np.asarray(toward, dtype=float)[:2] - p[:2]
+        p[:2] += distance * direction / max(float(np.linalg.norm(direction)), 1e-9)
+        return p
+
+    return goal
 
 
 def shifted(

@@ -2,8 +2,11 @@
 
 A plan is a queue of `Segment`s. Each segment moves the TCP (pointing down, at a yaw) from where
 the previous one ended to its goal along a smooth straight line at a bounded speed, holding a
-gripper command, then optionally holds still. Goals may be callables that read the live sim
-state, so a target that moves (e.g. a mid-episode swap) is tracked while the segment runs.
+gripper command, then optionally holds still; a segment with a `via` point bends into a
+quadratic Bezier curve through its pull instead of a straight line. Goals may be callables that
+read the live sim state, so a target that moves (e.g. a mid-episode swap) is tracked while the
+segment runs. Two follower-wide imperfections script an operator's style: `time_scale` (every
+move and hold takes that many times the steps) and smoothed joint-target noise (a shaky hand).
 """
 
 from __future__ import annotations
@@ -37,9 +40,17 @@ class Segment:
     hold_steps: int = 0  # control steps to stay at the goal afterwards
     jitter: float = 0.0  # m, random wobble while holding (hesitation)
     name: str = ""
+    via: Goal | None = None  # Bezier control point: the path bends toward it (not through it)
 
     def resolve(self) -> np.ndarray:
-        return np.array(self.goal() if callable(self.goal) else self.goal, dtype=float)
+        return _resolve(self.goal)
+
+    def resolve_via(self) -> np.ndarray | None:
+        return None if self.via is None else _resolve(self.via)
+
+
+def _resolve(goal: Goal) -> np.ndarray:
+    return np.array(goal() if callable(goal) else goal, dtype=float)
 
 
 def _smoothstep(s: float) -> float:
@@ -55,7 +66,21 @@ class WaypointFollower:
         segments: Iterable[Segment] = (),
         rng: np.random.Generator | None = None,
         ik_config: IKConfig | None = None,
+        time_scale: float = 1.0,
+        joint_noise: float = 0.0,
+        joint_noise_smoothing: float = 0.0,
     ):
+        """`time_scale` multiplies every segment's move and hold steps (2 = half speed);
+        `joint_noise` (rad) is the stationary std of an AR(1) noise added to the joint targets
+        sent (not to the IK state), `joint_noise_smoothing` in [0, 1) its step-to-step correlation."""
+        if time_scale <= 0 or joint_noise < 0 or not 0 <= joint_noise_smoothing < 1:
+            raise ValueError(
+                f"bad follower style {time_scale=} {joint_noise=} {joint_noise_smoothing=}"
+            )
+        self.time_scale = time_scale
+        self.joint_noise = joint_noise
+        self.joint_noise_smoothing = joint_noise_smoothing
+        self._noise = np.zeros(7)
         self.env = env
         self.ik = ArmIK(env.model, ik_config)
         self.rng = rng or np.random.default_rng(0)
@@ -70,6 +95,7 @@ class WaypointFollower:
         self._start = self.position
         self._start_yaw = self.yaw
         self._steps = 0
+        self._hold_steps = 0
         self._k = 0
 
     @property
@@ -87,8 +113,18 @@ class WaypointFollower:
         self._current = segment
         self._start = self.position.copy()
         self._start_yaw = self.yaw
-        distance = float(np.linalg.norm(segment.resolve() - self._start))
-        self._steps = max(segment.min_steps, math.ceil(distance * self.env.fps / segment.speed))
+        goal, via = segment.resolve(), segment.resolve_via()
+        if via is None:
+            distance = float(np.linalg.norm(goal - self._start))
+        else:  # the control polygon bounds the curve's length
+            distance = float(np.linalg.norm(via - self._start) + np.linalg.norm(goal - via))
+        scale = self.time_scale
+        self._steps = max(
+            round(segment.min_steps * scale),
+            math.ceil(distance * self.env.fps * scale / segment.speed),
+        )
+        hold = segment.hold_steps
+        self._hold_steps = hold if hold >= FOREVER else round(hold * scale)
         self._k = 0
 
     def act(self, obs: dict | None = None) -> np.ndarray:
@@ -98,8 +134,11 @@ class WaypointFollower:
         if segment is not None:
             self._k += 1
             s = _smoothstep(min(1.0, self._k / self._steps))
-            goal = segment.resolve()
-            self.position = self._start + s * (goal - self._start)
+            goal, via = segment.resolve(), segment.resolve_via()
+            if via is None:
+                self.position = self._start + s * (goal - self._start)
+            else:
+                self.position = (1 - s) ** 2 * self._start + 2 * (1 - s) * s * via + s**2 * goal
             if segment.yaw is not None:
                 turn = (segment.yaw - self._start_yaw + np.pi) % (2 * np.pi) - np.pi
                 self.yaw = self._start_yaw + s * turn
@@ -110,6 +149,14 @@ class WaypointFollower:
             self.q_command = self.ik.solve(
                 target, top_down_rotation(self.yaw), self.q_command, self.rest
             )
-            if self._k >= self._steps + segment.hold_steps:
+            if self._k >= self._steps + self._hold_steps:
                 self._current = None
-        return np.append(self.q_command, self.gripper).astype(np.float32)
+        return np.append(self.q_command + self._shake(), self.gripper).astype(np.float32)
+
+    def _shake(self) -> np.ndarray:
+        """The next sample of the smoothed joint noise (zeros, drawing nothing, when off)."""
+        if self.joint_noise == 0:
+            return self._noise
+        a = self.joint_noise_smoothing
+        self._noise = a * self._noise + np.sqrt(1 - a * a) * self.rng.normal(0, self.joint_noise, 7)
+        return self._noise

@@ -3,7 +3,8 @@
 Grasping (approach, descend, close, misses, stalls) is the generic pick expert's; after the
 grasp the eraser is turned square to the board and swept back and forth along the board's x
 over the dirt rectangle, in as many lanes as the pad's width needs, pressed half its spring's
-travel onto the board.
+travel onto the board. `near_miss` sweeps the same lanes hovering just above the board (nothing
+is erased); `detour` carries the eraser to the board on a sideways curve.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ class WipeBoardExpertConfig(PickPlaceConfig):
     lane_margin: float = 0.012  # of the pad's half width left as slack for tracking error
     overshoot: float = 0.012  # past the first/last dirty row at each end of a lane
     drop_travel: float = 0.03  # how far toward the board the eraser slips out (drop mode)
+    near_miss_hover: float = 0.012  # near_miss: TCP this far above the pad touching the board
 
 
 @register_expert("wipe_board")
@@ -71,8 +73,9 @@ class WipeBoardExpert(PickPlaceExpert):
             config=config or WipeBoardExpertConfig(),
         )
 
-    def _lanes(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Start and end TCP positions of the wiping lanes (boustrophedon), pressed height."""
+    def _lanes(self, hover: float = 0.0) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Start and end TCP positions of the wiping lanes (boustrophedon), at the pressed
+        height, or `hover` above the pad's touching height (wipes nothing)."""
         cfg, task = self.cfg, self.task
         marks = task.mark_local_xy()[self.area]
         (x0, y0), (x1, y1) = marks.min(axis=0), marks.max(axis=0)
@@ -82,7 +85,7 @@ class WipeBoardExpert(PickPlaceExpert):
         ys = [(y0 + y1) / 2] if lanes == 1 else np.linspace(y0 + reach, y1 - reach, lanes)
         # TCP height with the pad flat on the board: the grasp site's height above the pad bottom.
         grasp_above_bottom = task.grasp_point()[2] - task.pad_bottom()
-        z = task.board_top() + grasp_above_bottom - cfg.press_depth
+        z = task.board_top() + grasp_above_bottom + (hover if hover else -cfg.press_depth)
         ends = (x0 - cfg.overshoot, x1 + cfg.overshoot)
         lane_points = []
         for k, y in enumerate(ys):
@@ -95,7 +98,7 @@ class WipeBoardExpert(PickPlaceExpert):
         self, mode: str, target: PickTarget, place: Point | None, speed: float
     ) -> list[Segment]:
         cfg = self.cfg
-        lanes = self._lanes()
+        lanes = self._lanes(cfg.near_miss_hover if mode == "near_miss" else 0.0)
         first = lanes[0][0]
         lifted = shifted(target.grasp, height=None, z=cfg.carry_height)
         above_board = first + np.array([0.0, 0.0, cfg.carry_height - first[2]])
@@ -118,7 +121,15 @@ class WipeBoardExpert(PickPlaceExpert):
             ]
             gripper = 0.0
         plan += [
-            Segment(above_board, gripper, self.wipe_yaw, cfg.speed, min_steps=8, name="carry"),
+            Segment(
+                above_board,
+                gripper,
+                self.wipe_yaw,
+                cfg.speed,
+                min_steps=8,
+                name="carry",
+                via=self._detour_via(lifted(), above_board) if mode == "detour" else None,
+            ),
             Segment(first, gripper, speed=cfg.slow_speed, name="press"),
         ]
         if mode == "pause":

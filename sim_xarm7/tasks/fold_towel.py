@@ -59,7 +59,8 @@ class FoldTowel(Task):
 
     name = "fold_towel"
     stages = ("reached", "grasped", "lifted", "over_corner", "placed")
-    supported_modes = MODES
+    # The fold arc is the corner's only path, so the expert plans no `detour`.
+    supported_modes = tuple(mode for mode in MODES if mode != "detour")
     episode_seconds = 15.0
     config = FoldTowelConfig()
 
