@@ -309,9 +309,19 @@ def test_default_mix_is_the_paper_ratio():
     assert sum(
         w for mode, w in PAPER_FAILURE_MIX.items() if mode in SUCCESS_MODES
     ) == pytest.approx(0.7)
-    assert {mode for mode, w in PAPER_FAILURE_MIX.items() if w > 0} == set(
-        SUCCESS_MODES + FAILURE_MODES
-    )
+    # The paper's real-robot kinds: clean, pause, regrasp and the five classic failures (the
+    # imperfect-operator and near-miss modes belong to the regimes recipes, not the default).
+    assert {mode for mode, w in PAPER_FAILURE_MIX.items() if w > 0} == {
+        "clean",
+        "pause",
+        "regrasp",
+        "grasp_miss",
+        "drop",
+        "wrong_object",
+        "stall",
+        "timeout",
+    }
+    assert set(PAPER_FAILURE_MIX) <= set(SUCCESS_MODES + FAILURE_MODES)
 
 
 def test_sigterm_while_an_episode_is_saved_keeps_that_episode(tmp_path, monkeypatch):
