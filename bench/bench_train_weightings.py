@@ -27,9 +27,9 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.policies import PreTrainedPolicy, get_policy_class, make_pre_post_processors
 from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
 
+from srpo_lerobot.datasets.frames import use_policy_frames_reader
 from srpo_lerobot.datasets.progress_file import dataset_frames
 from srpo_lerobot.training.per_sample_loss import PerSampleLossModel
-from srpo_lerobot.training.trainer import use_policy_frames_reader
 from srpo_lerobot.training.weighting import (
     AWRConfig,
     RABCConfig,

@@ -17,15 +17,10 @@ from srpo_lerobot.eval.sim_pool import SimPool
 from srpo_lerobot.rewards.srpo.encoders import make_encoder
 from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
 from srpo_lerobot.rewards.srpo.trajectory_rewards import trajectory_rewards
-from srpo_lerobot.rl.online.loop import (
-    DecisionBatch,
-    OnlineConfig,
-    env_image_size,
-    run_online,
-    score_rollouts,
-    update_policy,
-)
+from srpo_lerobot.rl.online.configuration import OnlineConfig
+from srpo_lerobot.rl.online.loop import env_image_size, run_online, score_rollouts
 from srpo_lerobot.rl.online.rollouts import RolloutPlan, collect_rollouts, load_policy
+from srpo_lerobot.rl.online.update import DecisionBatch, update_policy
 
 
 @pytest.fixture(scope="module")

@@ -27,6 +27,7 @@ from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 from lerobot.processor import PolicyProcessorPipeline
 from safetensors.torch import load_file
 
+from srpo_lerobot.datasets.frames import FramesInMemory, use_policy_frames_reader
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, ProgressFileError
 from srpo_lerobot.scripts import train as train_script
 from srpo_lerobot.training import trainer as train_module
@@ -429,8 +430,8 @@ def test_policy_frames_reader_gives_lerobots_items(dataset_root, episodes):
     fast = LeRobotDataset("local/synthetic", **args)
     # The reader only asks which cameras the policy reads: the front one here.
     policy = SimpleNamespace(image_features={"observation.images.front": None})
-    train_module.use_policy_frames_reader(fast, policy)
-    assert isinstance(fast.reader.hf_dataset, train_module.FramesInMemory)
+    use_policy_frames_reader(fast, policy)
+    assert isinstance(fast.reader.hf_dataset, FramesInMemory)
     fast = pickle.loads(pickle.dumps(fast))  # as DataLoader workers (--num_workers > 0) get it
     assert len(fast) == len(stock)
     for i in range(len(stock)):

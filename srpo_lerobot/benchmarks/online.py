@@ -32,8 +32,9 @@ from lerobot.configs import PreTrainedConfig, parser
 from sim_xarm7.recording import plan_episode
 from srpo_lerobot.datasets.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig, fit_world_model
+from srpo_lerobot.rl.online.configuration import OnlineConfig
 from srpo_lerobot.rl.online.grpo import check_loss_mean_flag
-from srpo_lerobot.rl.online.loop import LOG_FILE, OnlineConfig, run_online
+from srpo_lerobot.rl.online.loop import LOG_FILE, run_online
 from srpo_lerobot.scripts.bench import run_cli
 from srpo_lerobot.utils.atomic_files import write_json_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm

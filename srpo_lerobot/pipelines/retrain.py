@@ -28,8 +28,6 @@ from typing import Any
 
 from lerobot.common.train_utils import load_training_step
 from lerobot.configs.train import TRAIN_CONFIG_NAME
-from lerobot.datasets import LeRobotDatasetMetadata
-from lerobot.datasets.aggregate import aggregate_datasets
 from lerobot.utils.constants import (
     CHECKPOINTS_DIR,
     LAST_CHECKPOINT_LINK,
@@ -38,6 +36,7 @@ from lerobot.utils.constants import (
 )
 
 from srpo_lerobot.datasets.episodes import DatasetConfig
+from srpo_lerobot.datasets.merge import dataset_summary, merge
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME
 from srpo_lerobot.eval.evaluate import (
     EVAL_INFO_FILENAME,
@@ -58,7 +57,7 @@ from srpo_lerobot.rewards.srpo.scoring import (
     write_outputs,
 )
 from srpo_lerobot.scripts.train import main as train_main
-from srpo_lerobot.utils.atomic_files import atomic_path, write_json_atomically
+from srpo_lerobot.utils.atomic_files import write_json_atomically
 
 logger = logging.getLogger(__name__)
 
@@ -139,18 +138,6 @@ def training_step(checkpoint: Path) -> int:
     return load_training_step(checkpoint.parent / TRAINING_STATE_DIR)
 
 
-def dataset_summary(root: Path) -> dict[str, Any]:
-    meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
-    episodes = meta.episodes
-    successes = sum(episodes["success"]) if "success" in episodes.column_names else None
-    return {
-        "root": str(root),
-        "episodes": meta.total_episodes,
-        "frames": meta.total_frames,
-        "successes": successes,
-    }
-
-
 def read_history(output_dir: Path) -> list[dict[str, Any]]:
     path = output_dir / HISTORY_FILENAME
     return json.loads(path.read_text())["rounds"] if path.is_file() else []
@@ -210,23 +197,6 @@ def history_row(
             "eval_info": str(eval_dir / EVAL_INFO_FILENAME),
         },
     }
-
-
-def merge(sources: list[Path], destination: Path) -> None:
-    """LeRobot's dataset aggregation into a temp folder, renamed into place when complete."""
-    try:
-        with atomic_path(destination, suffix="") as tmp:
-            aggregate_datasets(
-                repo_ids=[f"local/{s.name}" for s in sources],
-                aggr_repo_id=f"local/{destination.parent.name}",
-                roots=sources,
-                aggr_root=tmp,
-            )
-    except ValueError as error:
-        raise ValueError(
-            f"cannot merge {[str(s) for s in sources]}: {error}. New episodes must be recorded "
-            "with the training set's features, image size, fps and robot type."
-        ) from error
 
 
 def score_config(cfg: SRPORetrainConfig, dataset: Path | None) -> ScoreConfig:

@@ -23,7 +23,8 @@ import sys
 
 from lerobot.configs import parser
 
-from srpo_lerobot.rl.online.loop import OnlineConfig, run_online
+from srpo_lerobot.rl.online.configuration import OnlineConfig
+from srpo_lerobot.rl.online.loop import run_online
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 
 

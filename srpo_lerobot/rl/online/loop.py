@@ -24,44 +24,34 @@ import logging
 import os
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
-from lerobot.configs import PreTrainedConfig, parser
+from lerobot.configs import PreTrainedConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 from tqdm import tqdm
 
 from sim_xarm7.model import CAMERAS
-from sim_xarm7.recording import resolve_tasks
 from srpo_lerobot.eval.sim_pool import SimPool
-from srpo_lerobot.rewards.srpo.clusters import ClusterConfig
-from srpo_lerobot.rewards.srpo.encoders import EncoderConfig, make_encoder
-from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
+from srpo_lerobot.rewards.srpo.encoders import make_encoder
 from srpo_lerobot.rewards.srpo.metrics import spearman
 from srpo_lerobot.rewards.srpo.trajectory_rewards import (
-    REWARDS,
-    check_failure_scale,
     sim_progress_rewards,
     trajectory_rewards,
 )
+from srpo_lerobot.rl.online.configuration import RESUMABLE_CHANGES, OnlineConfig
 from srpo_lerobot.rl.online.grpo import (
-    categorical_kl,
-    check_loss_mean_flag,
-    clipped_surrogate,
     group_advantages,
     groups_in_success_band,
-    token_weights,
 )
 from srpo_lerobot.rl.online.rollouts import (
-    OBS_KEYS,
     Rollout,
     RolloutPlan,
     collect_rollouts,
     load_policy,
-    observation_batch,
 )
+from srpo_lerobot.rl.online.update import DecisionBatch, update_policy
 from srpo_lerobot.utils.atomic_files import write_json_atomically
 
 logger = logging.getLogger(__name__)
@@ -72,135 +62,6 @@ POLICY_DIR = "pretrained_model"
 TRAINING_STATE = "training_state.pt"
 LOG_FILE = "log.json"
 CONFIG_FILE = "online_config.json"
-# Flags that may change between a run and its resumption (they do not change the results).
-RESUMABLE_CHANGES = ("rounds", "num_workers", "num_threads", "resume", "keep_rounds")
-
-
-@dataclass
-class OnlineConfig:
-    # A task name, comma-separated names, or `all`.
-    task: str = "put_apple"
-    # The starting policy: --policy.path=DIR (a `pretrained_model` folder written by srpo-train).
-    policy: PreTrainedConfig | None = None
-    output_dir: Path | None = None
-    seed: int = 0
-    rounds: int = 20
-    # Rollouts per initial state (the GRPO group).
-    group_size: int = 8
-    # Initial states (groups) per task and round, drawn from a pool of `initial_states` per task.
-    groups_per_round: int = 4
-    initial_states: int = 8
-    # Explicit env seeds for the pool (e.g. the demonstration's own layout); overrides the draw.
-    env_seeds: list[int] | None = None
-    # srpo: failures get alpha * sigmoid(z) from the success clusters; binary: plain GRPO;
-    # sim_progress: SRPO's map on the sim's ground-truth progress (privileged; an upper bound).
-    reward: str = "srpo"
-    alpha: float = 0.8
-    # sigma of z: `failures` (the paper: the batch's failures) or `batch` (every rollout's
-    # distance, so failures that all fail alike are not spread over the sigmoid; see
-    # trajectory_rewards).
-    failure_scale: str = "failures"
-    # The progress model's video encoder (world_model needs --encoder.path=CHECKPOINT).
-    encoder: EncoderConfig = field(default_factory=WorldModelConfig)
-    clusters: ClusterConfig = field(default_factory=ClusterConfig)
-    # Skip groups whose success rate is outside [min_group_success, max_group_success] (the
-    # reference code does; with binary rewards such groups have zero advantage anyway).
-    filter_groups: bool = True
-    min_group_success: float = 0.1
-    max_group_success: float = 0.9
-    # Sampling temperature of the rollouts; log-probs and KL use the same temperature.
-    temperature: float = 1.6
-    clip_low: float = 0.2
-    clip_high: float = 0.28
-    # Weight of KL(pi || pi_ref) to the frozen starting policy.
-    kl_coef: float = 0.01
-    # How the loss averages over the kept rollouts' action tokens: `rollout` (each rollout alike,
-    # GRPO's per-sequence mean) or `token` (every executed token alike, DAPO), see
-    # grpo.token_weights. Token means let the 200-step failures outweigh the short successes: on
-    # put_apple GRPO reached 90 percent on 1 of 3 seeds with it, on 3 of 3 with `rollout` (README).
-    loss_mean: str = "rollout"
-    lr: float = 1e-4
-    epochs: int = 1
-    # Policy decisions (observation + action chunk) per gradient step.
-    minibatch_size: int = 64
-    grad_clip_norm: float = 1.0
-    # Simulation processes (0 = simulate in this process).
-    num_workers: int = 2
-    # Episode step limit; None keeps each task's own limit.
-    max_episode_steps: int | None = None
-    # Camera whose video is embedded for the reward.
-    video_camera: str = "front"
-    # Camera size when the policy reads no camera (otherwise the policy's image size is used).
-    image_size: int = 96
-    # torch threads of the main process (more than the free cores slows everything down).
-    num_threads: int = 1
-    # Round checkpoints kept on disk, newest first (0 keeps all): each holds the policy and its
-    # optimizer state (~50 MB for the one-shot token policy, 4 GB over 80 rounds).
-    keep_rounds: int = 5
-    resume: bool = False
-
-    def __post_init__(self) -> None:
-        policy_path = parser.get_path_arg("policy")
-        if policy_path:
-            cli_overrides = parser.get_cli_overrides("policy") or []
-            self.policy = PreTrainedConfig.from_pretrained(policy_path, cli_overrides=cli_overrides)
-            self.policy.pretrained_path = Path(policy_path)
-
-    @classmethod
-    def __get_path_fields__(cls) -> list[str]:
-        return ["policy"]
-
-    def validate(self) -> tuple[str, ...]:
-        """Reject bad flags before anything runs; returns the tasks."""
-        if self.policy is None or self.policy.pretrained_path is None:
-            raise ValueError(
-                "--policy.path=DIR is required (a srpo_tokens `pretrained_model` folder)"
-            )
-        if self.output_dir is None:
-            raise ValueError(
-                "--output_dir is required (checkpoints and the per-round log go there)"
-            )
-        if self.reward not in REWARDS:
-            raise ValueError(f"--reward={self.reward!r} is not one of {REWARDS}")
-        check_loss_mean_flag(self.loss_mean)
-        check_failure_scale(self.failure_scale)
-        if not 0 <= self.alpha <= 1:
-            raise ValueError(f"--alpha={self.alpha} must be in [0, 1]")
-        if self.group_size < 2:
-            raise ValueError(f"--group_size={self.group_size}: a group needs >= 2 rollouts")
-        if self.env_seeds is not None:
-            self.initial_states = len(self.env_seeds)
-        if not 1 <= self.groups_per_round <= self.initial_states:
-            raise ValueError(
-                f"need 1 <= --groups_per_round ({self.groups_per_round}) <= the initial states "
-                f"per task ({self.initial_states}: --initial_states or len(--env_seeds))"
-            )
-        if self.temperature <= 0:
-            raise ValueError(f"--temperature={self.temperature} must be > 0 (rollouts sample)")
-        if self.rounds < 1 or self.epochs < 1 or self.minibatch_size < 1:
-            raise ValueError("--rounds, --epochs and --minibatch_size must be >= 1")
-        if self.num_workers < 0:
-            raise ValueError(f"--num_workers={self.num_workers} must be >= 0")
-        if self.keep_rounds < 0:
-            raise ValueError(f"--keep_rounds={self.keep_rounds} must be >= 0 (0 keeps every round)")
-        if not 0 <= self.min_group_success <= self.max_group_success <= 1:
-            raise ValueError(
-                "need 0 <= --min_group_success <= --max_group_success <= 1, got "
-                f"{self.min_group_success} and {self.max_group_success}"
-            )
-        return resolve_tasks(self.task)
-
-    def recipe(self) -> dict:
-        """Everything that decides the results, to check a resumed run against."""
-        out = {
-            k: v
-            for k, v in vars(self).items()
-            if k not in ("policy", "encoder", "clusters", "output_dir")
-        }
-        out["policy_path"] = str(self.policy.pretrained_path)
-        out["encoder"] = {"type": self.encoder.type, **asdict(self.encoder)}
-        out["clusters"] = asdict(self.clusters)
-        return out
 
 
 def env_image_size(policy_config: PreTrainedConfig, default: int) -> int:
@@ -290,115 +151,6 @@ def score_rollouts(cfg: OnlineConfig, rollouts: list[Rollout], encoder) -> tuple
             notes.append(f"{task}: {result.note}")
             logger.warning("Round %d, %s: %s", rollouts[0].plan.round, task, result.note)
     return rewards, {"clusters": clusters, "notes": notes}
-
-
-@dataclass
-class DecisionBatch:
-    """Every policy decision of the kept rollouts, flattened, with its rollout's advantage."""
-
-    pixels: dict[str, np.ndarray]
-    observations: dict[str, np.ndarray]
-    tasks: list[str]
-    tokens: torch.Tensor  # (M, chunk, dim)
-    old_log_probs: torch.Tensor  # (M, chunk, dim)
-    # (M, chunk, dim): weights of the tokens of executed actions (0 for the rest of the chunk)
-    mask: torch.Tensor
-    advantages: torch.Tensor  # (M, 1, 1)
-
-    def __len__(self) -> int:
-        return len(self.tokens)
-
-    @classmethod
-    def gather(
-        cls, rollouts: list[Rollout], advantages: np.ndarray, loss_mean: str
-    ) -> "DecisionBatch":
-        tokens = torch.from_numpy(np.concatenate([r.tokens for r in rollouts]))
-        chunk, action_dim = tokens.shape[1:]
-        executed = torch.from_numpy(np.concatenate([r.executed for r in rollouts]))
-        step_mask = torch.arange(chunk)[None, :] < executed[:, None]
-        weights = token_weights([r.executed.sum() * action_dim for r in rollouts], loss_mean)
-
-        def per_decision(values) -> np.ndarray:
-            return np.concatenate(
-                [
-                    np.full(len(r.tokens), v, dtype=np.float32)
-                    for r, v in zip(rollouts, values, strict=True)
-                ]
-            )
-
-        return cls(
-            pixels={c: np.concatenate([r.pixels[c] for r in rollouts]) for c in CAMERAS},
-            observations={
-                k: np.concatenate([r.observations[k] for r in rollouts]) for k in OBS_KEYS
-            },
-            tasks=[r.task_description for r in rollouts for _ in range(len(r.tokens))],
-            tokens=tokens,
-            old_log_probs=torch.from_numpy(np.concatenate([r.log_probs for r in rollouts])),
-            mask=(step_mask[..., None] * torch.from_numpy(per_decision(weights))[:, None, None])
-            .expand(tokens.shape)
-            .contiguous(),
-            advantages=torch.from_numpy(per_decision(advantages))[:, None, None],
-        )
-
-    def select(self, index: torch.Tensor) -> tuple[dict, dict[str, torch.Tensor]]:
-        """Raw observation batch and the training tensors of the decisions `index`."""
-        i = index.numpy()
-        observation = observation_batch(
-            {c: v[i] for c, v in self.pixels.items()},
-            {k: v[i] for k, v in self.observations.items()},
-            [self.tasks[j] for j in i],
-        )
-        tensors = {
-            "tokens": self.tokens[index],
-            "old_log_probs": self.old_log_probs[index],
-            "mask": self.mask[index],
-            "advantages": self.advantages[index],
-        }
-        return observation, tensors
-
-
-def update_policy(
-    cfg: OnlineConfig,
-    policy,
-    reference,
-    preprocessor,
-    optimizer: torch.optim.Optimizer,
-    decisions: DecisionBatch,
-    round_index: int,
-) -> dict:
-    """Clipped surrogate + kl_coef * KL(pi || pi_ref) over the decisions, minibatched."""
-    generator = torch.Generator().manual_seed(
-        int(np.random.default_rng([cfg.seed, round_index, 1]).integers(2**31))
-    )
-    stats = {"policy_loss": [], "kl": [], "clip_fraction": []}
-    policy.train()
-    for _ in range(cfg.epochs):
-        order = torch.randperm(len(decisions), generator=generator)
-        for start in range(0, len(order), cfg.minibatch_size):
-            observation, t = decisions.select(order[start : start + cfg.minibatch_size])
-            batch = preprocessor(observation)
-            log_probs, log_dist = policy.token_log_probs(batch, t["tokens"], cfg.temperature)
-            with torch.no_grad():
-                reference_log_dist = reference.log_distribution(batch, cfg.temperature)
-            surrogate, clip_fraction = clipped_surrogate(
-                log_probs,
-                t["old_log_probs"],
-                t["advantages"],
-                t["mask"],
-                cfg.clip_low,
-                cfg.clip_high,
-            )
-            kl = categorical_kl(log_dist, reference_log_dist, t["mask"])
-            loss = surrogate + cfg.kl_coef * kl
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip_norm)
-            optimizer.step()
-            stats["policy_loss"].append(surrogate.item())
-            stats["kl"].append(kl.item())
-            stats["clip_fraction"].append(clip_fraction.item())
-    policy.eval()
-    return {k: float(np.mean(v)) for k, v in stats.items()}
 
 
 def save_round(
