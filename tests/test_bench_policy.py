@@ -12,12 +12,18 @@ from srpo_lerobot.benchmarks import policy as bench_policy
 from srpo_lerobot.eval.evaluate import wilson_interval
 
 
-def _run(monkeypatch: pytest.MonkeyPatch, work: Path, output: Path, *score_flags: str) -> dict:
+def _run(
+    monkeypatch: pytest.MonkeyPatch,
+    work: Path,
+    output: Path,
+    *score_flags: str,
+    arms: str = "[awr,awr_trajectory,bc]",
+) -> dict:
     score_args = ["--encoder.type=world_model", "--encoder.steps=20", "--encoder.batch_pairs=8"]
     argv = [
         "srpo-bench-policy",
         "--tasks=[put_apple]",
-        "--arms=[awr,awr_trajectory,bc]",
+        f"--arms={arms}",
         "--train_seeds=[0]",
         "--num_episodes=4",
         "--eval_episodes=2",
@@ -62,9 +68,15 @@ def test_policy_bench_writes_the_schema_and_reuses_finished_work(tmp_path, monke
     assert checkpoint.stat().st_mtime_ns == trained_at, "a finished arm is not retrained"
     assert again["put_apple"] == results["put_apple"]
 
-    # other scoring flags on the same work dir would mix two progress files' arms: refused
-    with pytest.raises(ValueError, match="score stage run with"):
-        _run(monkeypatch, work, output, "--advantage.time_bins=10")
+    # other scoring flags re-score the recording (reused) and retrain the arms asked for; an
+    # output file holding other arms of the old progress file would mix the two: refused
+    recorded_at = (work / "put_apple" / "dataset" / "meta" / "info.json").stat().st_mtime_ns
+    rescored = _run(monkeypatch, work, tmp_path / "other.json", "--advantage.time_bins=10")
+    assert (work / "put_apple" / "dataset" / "meta" / "info.json").stat().st_mtime_ns == recorded_at
+    assert checkpoint.stat().st_mtime_ns != trained_at, "trained again on the new progress file"
+    assert set(rescored["put_apple"]) == {"awr", "awr_trajectory", "bc"}
+    with pytest.raises(ValueError, match="another progress file"):
+        _run(monkeypatch, work, output, "--advantage.time_bins=10", arms="[awr]")
 
 
 def test_unknown_arm_is_refused(tmp_path, monkeypatch):

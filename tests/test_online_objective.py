@@ -3,6 +3,9 @@ filter, asymmetric clipped surrogate and exact KL."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -237,3 +240,48 @@ def test_benchmark_refuses_bad_methods_and_seeds_before_running(
     with pytest.raises(ValueError, match=message):
         bench_online.main()
     assert not any(tmp_path.iterdir())  # nothing recorded or trained
+
+
+def test_benchmark_reuses_an_online_run_only_with_the_same_settings(monkeypatch, tmp_path):
+    """srpo-bench online's runs follow the project's reuse rule: a finished run with every
+    result-deciding setting equal is reused, another temperature starts over, an interrupted run
+    with the same settings resumes."""
+    from types import SimpleNamespace
+
+    from srpo_lerobot.benchmarks import online as bench_online
+    from srpo_lerobot.utils.stages import StageRunner
+
+    calls = []
+
+    def fake_run_online(online):
+        calls.append((online.temperature, online.resume))
+        out = Path(online.output_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / bench_online.CONFIG_FILE).write_text("{}")
+        if online.temperature == 0.9 and not online.resume:
+            raise KeyboardInterrupt  # interrupted before its log was complete
+        (out / bench_online.LOG_FILE).write_text(json.dumps([{"round": 0}]))
+
+    policy = SimpleNamespace(pretrained_path=tmp_path / "policy")
+    monkeypatch.setattr(bench_online, "run_online", fake_run_online)
+    monkeypatch.setattr(bench_online.PreTrainedConfig, "from_pretrained", lambda path: policy)
+    monkeypatch.setattr(bench_online.OnlineConfig, "__post_init__", lambda self: None)
+
+    def run(temperature: float) -> None:
+        runner = StageRunner(tmp_path / "put_apple" / ".stages")
+        runner.keys["one_shot"] = "policy-key"  # as after the one-shot stage
+        cfg = bench_online.OnlineBenchConfig(rounds=1, temperature=temperature)
+        method = bench_online.METHODS["grpo"]
+        bench_online.run_method(
+            cfg, "put_apple", policy.pretrained_path, None, method, 0, runner, "grpo"
+        )
+
+    run(0.4)
+    run(0.4)
+    assert calls == [(0.4, False)], "same settings: the finished run is reused"
+    run(0.7)
+    assert calls[-1] == (0.7, False), "another temperature starts over, not resumed"
+    with pytest.raises(KeyboardInterrupt):
+        run(0.9)
+    run(0.9)
+    assert calls[-1] == (0.9, True), "same settings after an interruption: resumed"

@@ -247,3 +247,36 @@ def test_awr_config_rejects_non_positive_temperature():
         AWRConfig(trajectory_beta=-1.0)
     with pytest.raises(ValueError, match=r"--awr\.state_neighbours must be >= 1"):
         AWRConfig(state_neighbours=0)
+
+
+def test_srpo_weights_file_holds_the_weights_srpo_train_uses(tmp_path):
+    """srpo-weights' per-frame table: awr's clipped exp(A), bc's ones, filtered_bc's zeros on the
+    failed episode, rabc finite; written with the documented columns."""
+    import datasets as hf_datasets
+
+    from srpo_lerobot.training.weights_file import (
+        WEIGHT_COLUMNS,
+        frame_weights,
+        summarise,
+        write_weights,
+    )
+
+    advantage = np.linspace(-2, 3, sum(LENGTHS))
+    progress_table(advantage).to_parquet(tmp_path / "srpo_progress.parquet")
+    meta = fake_meta(tmp_path)
+    meta.episodes = hf_datasets.Dataset.from_dict({**meta.episodes, "success": [True, False]})
+    ctx = context(tmp_path, meta=meta)
+    awr = frame_weights("awr", ctx)
+    assert list(awr.columns) == list(WEIGHT_COLUMNS)
+    assert awr["frame_index"].tolist() == [*range(LENGTHS[0]), *range(LENGTHS[1])]
+    np.testing.assert_allclose(awr["weight"], awr_weights(advantage, 1.0, 20.0), rtol=1e-6)
+    assert (frame_weights("bc", ctx)["weight"] == 1).all()
+    filtered = frame_weights("filtered_bc", ctx)
+    assert (filtered["weight"][: LENGTHS[0]] == 1).all() and (
+        filtered["weight"][LENGTHS[0] :] == 0
+    ).all()
+    assert summarise(filtered, meta)["weight_share_of_failed_episodes"] == 0.0
+    rabc = frame_weights("rabc", ctx)["weight"]
+    assert np.isfinite(rabc).all() and len(rabc) == sum(LENGTHS)
+    path = write_weights(awr, tmp_path / "out" / "weights.parquet")
+    assert pd.read_parquet(path).equals(awr)

@@ -23,7 +23,7 @@ it); round 0 is the one-shot policy itself; null if none did. Each seed's own fi
 import json
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,11 +34,12 @@ from srpo_lerobot.datasets.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig, fit_world_model
 from srpo_lerobot.rl.online.configuration import OnlineConfig
 from srpo_lerobot.rl.online.grpo import check_loss_mean_flag
-from srpo_lerobot.rl.online.loop import LOG_FILE, run_online
+from srpo_lerobot.rl.online.loop import CONFIG_FILE, LOG_FILE, run_online
 from srpo_lerobot.scripts.bench import run_cli
 from srpo_lerobot.utils.atomic_files import write_json_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.paths import POLICY_RECIPES
+from srpo_lerobot.utils.stages import Stage, StageRunner, describe
 from srpo_lerobot.viz.plots import plot_success_by_round
 
 ONE_SHOT_RECIPE = POLICY_RECIPES / "srpo_tokens_one_shot.yaml"
@@ -111,62 +112,86 @@ class OnlineBenchConfig:
     num_workers: int = 2
 
 
-def one_shot_checkpoint(cfg: OnlineBenchConfig, task: str, work: Path) -> Path:
+def run_module(argv: list[str]) -> None:
+    run_cli(argv[0], argv[1:])
+
+
+def one_shot_checkpoint(cfg: OnlineBenchConfig, task: str, runner: StageRunner) -> Path:
     """Record one clean demonstration and train srpo_tokens on it; returns `pretrained_model`."""
-    demo = work / "demo"
-    if not (demo / "meta" / "info.json").is_file():
-        run_cli(
-            "srpo_lerobot.scripts.record",
-            [
-                f"--task={task}",
-                "--num_episodes=1",
-                '--mix={"clean": 1.0}',
-                f"--dataset.root={demo}",
-                f"--image_size={cfg.image_size}",
-                f"--seed={cfg.seed}",
-                "--num_workers=0",
-            ],
-        )
-    sft = work / "one_shot"
+    work = runner.state_dir.parent
+    demo, sft = work / "demo", work / "one_shot"
     checkpoint = sft / "checkpoints" / "last" / "pretrained_model"
-    if not checkpoint.is_dir():
-        run_cli(
+    record = Stage(
+        "demo",
+        [
+            "srpo_lerobot.scripts.record",
+            f"--task={task}",
+            "--num_episodes=1",
+            '--mix={"clean": 1.0}',
+            f"--dataset.root={demo}",
+            f"--image_size={cfg.image_size}",
+            f"--seed={cfg.seed}",
+            "--num_workers=0",
+        ],
+        demo / "meta" / "info.json",
+        clear=demo,
+    )
+    train = Stage(
+        "one_shot",
+        [
             "srpo_lerobot.scripts.train",
-            [
-                f"--config_path={ONE_SHOT_RECIPE}",
-                "--policy.discover_packages_path=srpo_lerobot.policies.srpo_tokens",
-                f"--dataset.root={demo}",
-                f"--steps={cfg.sft_steps}",
-                f"--batch_size={cfg.sft_batch_size}",
-                f"--save_freq={cfg.sft_steps}",
-                f"--output_dir={sft}",
-                f"--seed={cfg.seed}",
-            ],
-        )
+            f"--config_path={ONE_SHOT_RECIPE}",
+            "--policy.discover_packages_path=srpo_lerobot.policies.srpo_tokens",
+            f"--dataset.root={demo}",
+            f"--steps={cfg.sft_steps}",
+            f"--batch_size={cfg.sft_batch_size}",
+            f"--save_freq={cfg.sft_steps}",
+            f"--output_dir={sft}",
+            f"--seed={cfg.seed}",
+        ],
+        checkpoint,
+        upstream=["demo"],
+        clear=sft,
+    )
+    for stage in (record, train):
+        runner.run(stage, run_module)
     return checkpoint
 
 
-def world_model(cfg: OnlineBenchConfig, task: str, work: Path, camera: str) -> Path:
+def world_model(cfg: OnlineBenchConfig, task: str, runner: StageRunner, camera: str) -> Path:
     """The progress model's encoder for one camera, fitted self-supervised on a small mixed
     recording."""
-    data = work / "encoder_data"
-    if not (data / "meta" / "info.json").is_file():
-        run_cli(
+    work = runner.state_dir.parent
+    data, out = work / "encoder_data", work / f"world_model_{camera}"
+    record = Stage(
+        "encoder_data",
+        [
             "srpo_lerobot.scripts.record",
-            [
-                f"--task={task}",
-                f"--num_episodes={cfg.encoder_episodes}",
-                f"--dataset.root={data}",
-                f"--image_size={cfg.image_size}",
-                f"--seed={cfg.seed + 1}",
-                f"--num_workers={cfg.num_workers}",
-            ],
-        )
-    out = work / f"world_model_{camera}"
-    if not (out / "model.safetensors").is_file():
-        frames = DatasetConfig(root=data, camera=camera)
-        reader = EpisodeReader(frames, require_labels=False)
-        fit_world_model(WorldModelConfig(steps=cfg.world_model_steps), reader, out, seed=cfg.seed)
+            f"--task={task}",
+            f"--num_episodes={cfg.encoder_episodes}",
+            f"--dataset.root={data}",
+            f"--image_size={cfg.image_size}",
+            f"--seed={cfg.seed + 1}",
+            f"--num_workers={cfg.num_workers}",
+        ],
+        data / "meta" / "info.json",
+        clear=data,
+    )
+    fit_cfg = WorldModelConfig(steps=cfg.world_model_steps)
+    fit = Stage(
+        f"world_model_{camera}",
+        describe("fit_world_model", config=asdict(fit_cfg), camera=camera, seed=cfg.seed),
+        out / "model.safetensors",
+        upstream=["encoder_data"],
+        clear=out,
+    )
+
+    def fit_encoder(_: list[str]) -> None:
+        reader = EpisodeReader(DatasetConfig(root=data, camera=camera), require_labels=False)
+        fit_world_model(fit_cfg, reader, out, seed=cfg.seed)
+
+    runner.run(record, run_module)
+    runner.run(fit, fit_encoder)
     return out
 
 
@@ -241,6 +266,10 @@ def initial_layouts(task: str, seed: int, count: int) -> list[int]:
     return [demo_layout, *(int(s) for s in drawn)]
 
 
+# srpo-online settings that change how a run executes, not what it computes.
+EXECUTION_SETTINGS = ("num_workers", "num_threads", "resume", "keep_rounds")
+
+
 def run_method(
     cfg: OnlineBenchConfig,
     task: str,
@@ -248,8 +277,12 @@ def run_method(
     encoder: Path | None,
     method: Method,
     online_seed: int,
-    out: Path,
+    runner: StageRunner,
+    name: str,
 ) -> list[dict]:
+    """One method at one online seed: srpo-online's run, reused only when every setting that
+    decides its results is the one asked for (an interrupted run with those settings resumes)."""
+    out = runner.state_dir.parent / f"{name}_seed{online_seed}"
     policy = PreTrainedConfig.from_pretrained(checkpoint)
     policy.pretrained_path = checkpoint
     online = OnlineConfig(
@@ -269,13 +302,19 @@ def run_method(
         loss_mean=cfg.loss_mean,
         encoder=WorldModelConfig(path=str(encoder) if encoder else None),
         num_workers=cfg.num_workers,
-        resume=(out / "online_config.json").is_file(),
     )
-    if online.resume and (out / LOG_FILE).is_file():
-        done = json.loads((out / LOG_FILE).read_text())
-        if len(done) >= cfg.rounds:
-            return done[: cfg.rounds]
-    return run_online(online)
+    settings = {k: v for k, v in online.recipe().items() if k not in EXECUTION_SETTINGS}
+    stage = Stage(
+        f"online_{name}_seed{online_seed}",
+        describe("srpo-online", **settings),
+        out / LOG_FILE,
+        upstream=["one_shot", *([f"world_model_{method.video_camera}"] if encoder else [])],
+        resume_argv=["--resume=true"],
+        partial=out / CONFIG_FILE,
+        clear=out,
+    )
+    runner.run(stage, lambda argv: run_online(replace(online, resume="--resume=true" in argv)))
+    return json.loads((out / LOG_FILE).read_text())[: cfg.rounds]
 
 
 @parser.wrap()
@@ -295,23 +334,21 @@ def main(cfg: OnlineBenchConfig) -> None:
     results: dict = {}
     began = time.perf_counter()
     for task in cfg.tasks:
-        work = cfg.work_dir / task
-        checkpoint = one_shot_checkpoint(cfg, task, work)
+        runner = StageRunner(cfg.work_dir / task / ".stages")
+        checkpoint = one_shot_checkpoint(cfg, task, runner)
         results[task] = {}
         for name in cfg.methods:
             method = METHODS[name]
             # only SRPO's reward embeds videos
             srpo = method.reward == "srpo"
-            encoder = world_model(cfg, task, work, method.video_camera) if srpo else None
+            encoder = world_model(cfg, task, runner, method.video_camera) if srpo else None
             logs = {
-                seed: run_method(
-                    cfg, task, checkpoint, encoder, method, seed, work / f"{name}_seed{seed}"
-                )
+                seed: run_method(cfg, task, checkpoint, encoder, method, seed, runner, name)
                 for seed in cfg.online_seeds
             }
             results[task][name] = {
                 **summarise_seeds(logs, cfg.window_rounds),
-                "command": "python -m srpo_lerobot.scripts.bench online " + " ".join(sys.argv[1:]),
+                "command": "srpo-bench online " + " ".join(sys.argv[1:]),
                 "device": "cpu",
             }
             by_seed = results[task][name]["rounds_to_90_by_seed"]

@@ -17,7 +17,6 @@ Writes bench/results/policy.json and bench/results/policy.md.
 import json
 import os
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,6 +34,7 @@ from srpo_lerobot.training.weighting import AWR_WEIGHTINGS, AWRConfig, awr_frame
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.paths import POLICY_RECIPES, REPO_ROOT
+from srpo_lerobot.utils.stages import Stage, StageRunner
 
 ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc")
 
@@ -67,95 +67,84 @@ class PolicyBenchConfig:
     num_workers: int = 2
 
 
-def timed(work: Path, key: str, run, flags: list[str] | None = None) -> float:
-    """Run `run()` once and keep its wall time in WORK/timings/KEY.json; later calls reuse it,
-    unless they pass other extra `flags` than the run that did the work (then it refuses).
-
-    One file per stage, so bench processes running different arms of a task never race."""
-    path = work / "timings" / f"{key}.json"
-    if path.is_file():
-        stored = json.loads(path.read_text()).get("flags")
-        if stored is not None and flags is not None and stored != flags:
-            raise ValueError(
-                f"{work} holds a {key} stage run with {stored}, not {flags}; use another "
-                f"--work_dir, or delete {work} to redo it"
-            )
-    else:
-        start = time.perf_counter()
-        run()
-        write_json_atomically(path, {"wall_s": time.perf_counter() - start, "flags": flags})
-    return stage_seconds(work, key)
-
-
-def stage_seconds(work: Path, key: str) -> float:
-    return float(json.loads((work / "timings" / f"{key}.json").read_text())["wall_s"])
-
-
-def record_and_score(cfg: PolicyBenchConfig, task: str, work: Path) -> Path:
+def record_and_score(cfg: PolicyBenchConfig, task: str, runner: StageRunner) -> tuple[Path, dict]:
+    """The task's recording and its progress file (each reused under the project's rule);
+    returns the dataset and each stage's wall time."""
+    work = runner.state_dir.parent
     dataset = work / "dataset"
-
-    def record() -> None:
-        resume = ["--resume=true"] if (dataset / "meta" / "info.json").is_file() else []
-        run_cli(
+    record = Stage(
+        "record",
+        [
             "srpo_lerobot.scripts.record",
-            [
-                f"--task={task}",
-                f"--num_episodes={cfg.num_episodes}",
-                f"--dataset.root={dataset}",
-                f"--seed={cfg.seed}",
-                f"--num_workers={cfg.num_workers}",
-                *resume,
-            ],
-        )
-
-    def score() -> None:
-        run_cli(
+            f"--task={task}",
+            f"--num_episodes={cfg.num_episodes}",
+            f"--dataset.root={dataset}",
+            f"--seed={cfg.seed}",
+            f"--num_workers={cfg.num_workers}",
+        ],
+        dataset / "meta" / "info.json",
+        resume_argv=["--resume=true"],
+        partial=dataset / "meta" / "info.json",
+        clear=dataset,
+    )
+    score = Stage(
+        "score",
+        [
             "srpo_lerobot.scripts.score",
-            [f"--dataset.root={dataset}", f"--seed={cfg.seed}", *cfg.score_args],
-        )
+            f"--dataset.root={dataset}",
+            f"--seed={cfg.seed}",
+            *cfg.score_args,
+        ],
+        dataset / PROGRESS_FILENAME,
+        upstream=["record"],
+    )
+    seconds = {stage.name: runner.run(stage, run_module).seconds for stage in (record, score)}
+    return dataset, seconds
 
-    timed(work, "record", record)
-    timed(work, "score", score, cfg.score_args)
-    return dataset
+
+def run_module(argv: list[str]) -> None:
+    run_cli(argv[0], argv[1:])
 
 
 def train_and_eval(
-    cfg: PolicyBenchConfig, task: str, dataset: Path, arm: str, seed: int, work: Path
+    cfg: PolicyBenchConfig, task: str, dataset: Path, arm: str, seed: int, runner: StageRunner
 ) -> tuple[dict, float]:
-    """One arm at one training seed: (eval_info aggregated, train + eval wall time)."""
-    run = work / f"{arm}_seed{seed}"
+    """One arm at one training seed: (eval_info, train + eval wall time)."""
+    run = runner.state_dir.parent / f"{arm}_seed{seed}"
     checkpoint = run / "train" / "checkpoints" / "last" / "pretrained_model"
-
-    def train() -> None:
-        resume = ["--resume=true"] if (run / "train" / "checkpoints" / "last").is_dir() else []
-        run_cli(
+    train = Stage(
+        f"train_{arm}_seed{seed}",
+        [
             "srpo_lerobot.scripts.train",
-            [
-                f"--config_path={cfg.policy_recipe}",
-                f"--dataset.root={dataset}",
-                f"--weighting={arm}",
-                f"--output_dir={run / 'train'}",
-                f"--seed={seed}",
-                *cfg.train_args,
-                *resume,
-            ],
-        )
-
-    def evaluate() -> None:
-        run_cli(
+            f"--config_path={cfg.policy_recipe}",
+            f"--dataset.root={dataset}",
+            f"--weighting={arm}",
+            f"--output_dir={run / 'train'}",
+            f"--seed={seed}",
+            *cfg.train_args,
+        ],
+        checkpoint,
+        upstream=["score"],
+        resume_argv=["--resume=true"],
+        partial=run / "train" / "checkpoints" / "last",
+        clear=run / "train",
+    )
+    evaluate = Stage(
+        f"eval_{arm}_seed{seed}",
+        [
             "srpo_lerobot.scripts.eval",
-            [
-                f"--policy.path={checkpoint}",
-                f"--task={task}",
-                f"--num_episodes={cfg.eval_episodes}",
-                f"--seed={cfg.eval_seed}",
-                f"--num_workers={cfg.num_workers}",
-                f"--output_dir={run / 'eval'}",
-            ],
-        )
-
-    wall = timed(work, f"train_{arm}_seed{seed}", train, cfg.train_args)
-    wall += timed(work, f"eval_{arm}_seed{seed}", evaluate)
+            f"--policy.path={checkpoint}",
+            f"--task={task}",
+            f"--num_episodes={cfg.eval_episodes}",
+            f"--seed={cfg.eval_seed}",
+            f"--num_workers={cfg.num_workers}",
+            f"--output_dir={run / 'eval'}",
+        ],
+        run / "eval" / EVAL_INFO_FILENAME,
+        upstream=[train.name],
+        clear=run / "eval",
+    )
+    wall = sum(runner.run(stage, run_module).seconds for stage in (train, evaluate))
     info = json.loads((run / "eval" / EVAL_INFO_FILENAME).read_text())
     return info, wall
 
@@ -278,18 +267,21 @@ def summarise_arm(infos: list[dict], seeds: list[int], wall: float, command: str
 
 def merge_with_earlier(output: Path, results: dict, analysis: dict) -> tuple[dict, dict]:
     """Keep the tasks and arms an earlier run benchmarked (one task or arm at a time), each arm
-    with the command that produced it; refuse arms trained on a different recording of a task."""
+    with the command that produced it; refuse arms trained on a different recording or progress
+    file of a task."""
     earlier = json.loads(output.read_text()) if output.is_file() else {}
     meta = earlier.pop("_meta", {})
     earlier_analysis = meta.get("analysis", {})
     for task in results:
-        before = earlier_analysis.get(task, {}).get("dataset_fingerprint")
-        now = analysis[task]["dataset_fingerprint"]
-        if before not in (None, now) and set(earlier.get(task, {})) - set(results[task]):
-            raise ValueError(
-                f"{output} holds {task} arms trained on another recording (dataset fingerprint "
-                f"{before}, now {now}); re-run every arm of {task} or write to another --output"
-            )
+        kept_arms = set(earlier.get(task, {})) - set(results[task])
+        for key, what in (("dataset_fingerprint", "recording"), ("score_args", "progress file")):
+            before = earlier_analysis.get(task, {}).get(key)
+            now = analysis[task].get(key)
+            if None not in (before, now) and before != now and kept_arms:
+                raise ValueError(
+                    f"{output} holds {task} arms trained on another {what} ({key} {before}, now "
+                    f"{now}); re-run every arm of {task} or write to another --output"
+                )
     merged = {task: dict(arms) for task, arms in earlier.items()}
     for arms in merged.values():
         for r in arms.values():
@@ -309,17 +301,17 @@ def main(cfg: PolicyBenchConfig) -> None:
     unknown = sorted(set(cfg.arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arm(s) {unknown}; choose from {', '.join(ARMS)}")
-    command = "python -m srpo_lerobot.scripts.bench policy " + " ".join(sys.argv[1:])
+    command = "srpo-bench policy " + " ".join(sys.argv[1:])
     results: dict = {}
     analysis: dict = {}
     for task in cfg.tasks:
-        work = cfg.work_dir / task
-        dataset = record_and_score(cfg, task, work)
+        runner = StageRunner(cfg.work_dir / task / ".stages")
+        dataset, stage_seconds = record_and_score(cfg, task, runner)
         results[task] = {}
         for arm in cfg.arms:
             infos, wall = [], 0.0
             for seed in cfg.train_seeds:
-                info, seconds = train_and_eval(cfg, task, dataset, arm, seed, work)
+                info, seconds = train_and_eval(cfg, task, dataset, arm, seed, runner)
                 infos.append(info)
                 wall += seconds
             results[task][arm] = summarise_arm(infos, list(cfg.train_seeds), wall, command)
@@ -341,8 +333,8 @@ def main(cfg: PolicyBenchConfig) -> None:
                 LeRobotDatasetMetadata(f"local/{dataset.name}", root=dataset)
             ),
             "score_args": cfg.score_args,
-            "record_s": stage_seconds(work, "record"),
-            "score_s": stage_seconds(work, "score"),
+            "record_s": stage_seconds["record"],
+            "score_s": stage_seconds["score"],
         }
     results, analysis = merge_with_earlier(cfg.output, results, analysis)
     payload = {

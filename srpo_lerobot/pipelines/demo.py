@@ -1,7 +1,7 @@
 """srpo-demo: the whole offline SRPO pipeline on the embedded default, as a newcomer's first run.
 
 Each stage is one of the real commands (srpo-record, srpo-score, srpo-train, srpo-eval,
-srpo-viz) run with the demo recipes (`datasets/demo.yaml`, `policies/act_state_bench.yaml`);
+srpo-viz) run with the demo recipes (`datasets/demo.yaml`, `policies/act_state_demo.yaml`);
 this module only sequences them and writes `report.md`. A stage whose command line and recipe
 files are unchanged and whose outputs exist is reused, so a re-run after an interruption
 continues where it stopped.
@@ -12,14 +12,15 @@ continues where it stopped.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
+import os
 import shutil
 import subprocess
 import sys
-import time
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 from srpo_lerobot.datasets.episodes import DatasetConfig, EpisodeReader
@@ -27,6 +28,7 @@ from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, load_progress
 from srpo_lerobot.rewards.srpo.metrics import metrics_by_task
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.paths import DATASET_RECIPES, POLICY_RECIPES
+from srpo_lerobot.utils.stages import Stage, StageRunner
 
 logger = logging.getLogger(__name__)
 
@@ -36,13 +38,16 @@ class DemoConfig:
     output_dir: Path = Path("outputs/demo")
     # Dataset recipe for srpo-record and policy recipe for srpo-train (paths relative to the repo).
     dataset_recipe: Path = DATASET_RECIPES / "demo.yaml"
-    policy_recipe: Path = POLICY_RECIPES / "act_state_bench.yaml"
+    policy_recipe: Path = POLICY_RECIPES / "act_state_demo.yaml"
     task: str = "put_apple"
-    # Weightings trained and compared, in report order (bc is the baseline AWR must beat):
-    # AWR on the per-step progress increments with each state's partition Z(s), the same without
-    # it (the paper's formula), plain BC.
-    arms: list[str] = field(default_factory=lambda: ["awr_state", "awr", "bc"])
+    # Weightings trained and compared, in report order: the project's default (per-step SRPO
+    # advantages with each state's partition Z(s)) against the two baselines it must beat,
+    # filtered BC (successes only) and plain BC.
+    arms: list[str] = field(default_factory=lambda: ["awr_state", "filtered_bc", "bc"])
     eval_episodes: int = 50
+    # Stages run at once when their inputs are ready (the three trainings, then the evaluations),
+    # each with one torch thread: the state-only ACT steps are too small to use two cores alone.
+    jobs: int = 2
     # Encoder fitted inside srpo-score (the embedded world model by default).
     encoder: str = "world_model"
     # Extra srpo-score options, e.g. "--encoder.steps=300" for a quicker world-model fit. The
@@ -51,29 +56,6 @@ class DemoConfig:
     seed: int = 0
     # Redo every stage, discarding earlier outputs.
     force: bool = False
-
-
-@dataclass
-class Stage:
-    """One command of the pipeline and a file its output always has (checked with the stamp)."""
-
-    name: str
-    argv: list[str]
-    done_file: Path
-    # Extra arguments to continue an earlier, interrupted run of the same command, and the path
-    # whose existence says that run left something to continue from.
-    resume_argv: list[str] = field(default_factory=list)
-    partial: Path | None = None
-    # Output folder to clear before a fresh (non-resumed) run.
-    clear: Path | None = None
-    # Stages whose outputs this one reads: when one of them re-ran, this one re-runs too.
-    inputs: list[str] = field(default_factory=list)
-
-    def recipe_digests(self) -> dict[str, str]:
-        """SHA-256 of each `--config_path=` recipe: an edited recipe is a changed command."""
-        prefix = "--config_path="
-        recipes = [arg.removeprefix(prefix) for arg in self.argv if arg.startswith(prefix)]
-        return {path: hashlib.sha256(Path(path).read_bytes()).hexdigest() for path in recipes}
 
 
 def plan(cfg: DemoConfig) -> list[Stage]:
@@ -104,7 +86,7 @@ def plan(cfg: DemoConfig) -> list[Stage]:
                 *cfg.score_args,
             ],
             dataset / "srpo_progress.json",
-            inputs=["record"],
+            upstream=["record"],
         ),
     ]
     for arm in cfg.arms:
@@ -125,7 +107,7 @@ def plan(cfg: DemoConfig) -> list[Stage]:
                 resume_argv=["--resume=true"],
                 partial=train_dir / "checkpoints" / "last",
                 clear=train_dir,
-                inputs=["score"],
+                upstream=["score"],
             )
         )
         eval_dir = out / f"eval_{arm}"
@@ -142,7 +124,7 @@ def plan(cfg: DemoConfig) -> list[Stage]:
                 ],
                 eval_dir / "eval_info.json",
                 clear=eval_dir,
-                inputs=[f"train_{arm}"],
+                upstream=[f"train_{arm}"],
             )
         )
     stages.append(
@@ -156,45 +138,50 @@ def plan(cfg: DemoConfig) -> list[Stage]:
                 seed,
             ],
             out / "progress.rrd",
-            inputs=["score"],
+            upstream=["score"],
         )
     )
     return stages
 
 
-def run_stage(stage: Stage, state_dir: Path, inputs_changed: bool) -> float | None:
-    """Run a stage unless it finished before with the same command and recipes on unchanged inputs.
-
-    Returns the seconds it ran, or None when its earlier output was reused.
-    """
-    stamp = state_dir / f"{stage.name}.json"
-    recorded = json.loads(stamp.read_text()) if stamp.is_file() else None
-    command = {"argv": stage.argv, "recipes": stage.recipe_digests()}
-    same_command = (
-        recorded is not None
-        and {key: recorded.get(key) for key in command} == command
-        and not inputs_changed
-    )
-    if same_command and recorded["finished"] and stage.done_file.exists():
-        logger.info("[%s] reused (same command, output exists)", stage.name)
-        return None
-    argv = list(stage.argv)
-    if same_command and stage.partial is not None and stage.partial.exists():
-        argv += stage.resume_argv  # interrupted earlier: continue instead of starting over
-    elif stage.clear is not None and stage.clear.exists():
-        shutil.rmtree(stage.clear)
-    write_json_atomically(stamp, {**command, "finished": False})
+def run_console_script(stage: Stage, argv: list[str], threads: int | None = None) -> None:
+    """A stage's command, one of this environment's console scripts (found beside its Python);
+    `threads` caps its torch / BLAS threads when stages share the cores."""
     logger.info("[%s] %s", stage.name, " ".join(argv))
-    start = time.perf_counter()
-    # The commands are this environment's console scripts, found beside its Python.
-    result = subprocess.run([str(Path(sys.executable).parent / argv[0]), *argv[1:]], check=False)
-    seconds = time.perf_counter() - start
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads)} if threads else None
+    command = [str(Path(sys.executable).parent / argv[0]), *argv[1:]]
+    result = subprocess.run(command, check=False, env=env)
     if result.returncode != 0:
         raise SystemExit(
             f"srpo-demo: stage {stage.name!r} failed (exit {result.returncode}); re-run to resume it"
         )
-    write_json_atomically(stamp, {**command, "finished": True, "seconds": seconds})
-    return seconds
+
+
+def run_demo(cfg: DemoConfig) -> dict[str, float | None]:
+    """Every stage under the project's reuse rule, up to `cfg.jobs` at once (a stage starts when
+    the stages it reads have finished); seconds per stage (None: reused)."""
+    out = cfg.output_dir.resolve()
+    if cfg.force and out.exists():
+        shutil.rmtree(out)
+    runner = StageRunner(out / ".stages")
+    threads = 1 if cfg.jobs > 1 else None
+    pending, finished = plan(cfg), set()
+    seconds: dict[str, float | None] = {}
+    with ThreadPoolExecutor(cfg.jobs) as pool:
+        running: dict[Future, Stage] = {}
+        while pending or running:
+            ready = [s for s in pending if set(s.upstream) <= finished]
+            for stage in ready[: cfg.jobs - len(running)]:
+                pending.remove(stage)
+                work = partial(run_console_script, stage, threads=threads)
+                running[pool.submit(runner.run, stage, work)] = stage
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                stage = running.pop(future)
+                result = future.result()  # a failed stage stops the demo (the others finish)
+                seconds[stage.name] = None if result.reused else result.seconds
+                finished.add(stage.name)
+    return {stage.name: seconds[stage.name] for stage in plan(cfg)}
 
 
 def dataset_progress_metrics(root: Path) -> dict:
@@ -209,7 +196,7 @@ def dataset_progress_metrics(root: Path) -> dict:
     )
 
 
-def _fmt_interval(info: dict) -> str:
+def format_interval(info: dict) -> str:
     lo, hi = info["success_rate_ci95"]
     return f"{info['success_rate']:.1%} [{lo:.1%}, {hi:.1%}]"
 
@@ -234,7 +221,7 @@ def write_report(cfg: DemoConfig, seconds: dict[str, float | None]) -> Path:
     ]
     for arm, agg in evals.items():
         lines.append(
-            f"| {arm} | {_fmt_interval(agg)} | {agg['num_episodes']} | {agg['mean_final_progress']:.3f} |"
+            f"| {arm} | {format_interval(agg)} | {agg['num_episodes']} | {agg['mean_final_progress']:.3f} |"
         )
     lines += [
         "",

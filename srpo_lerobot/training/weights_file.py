@@ -1,0 +1,77 @@
+"""The per-frame training weights a weighting gives, without training (srpo-weights): what a user
+looks at before spending hours of GPU time on a run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+from lerobot.datasets import LeRobotDatasetMetadata
+
+from srpo_lerobot.datasets.progress_file import dataset_frames
+from srpo_lerobot.training.weighting import (
+    WeightingContext,
+    effective_sample_size,
+    get_weighting,
+    success_episodes,
+)
+from srpo_lerobot.utils.atomic_files import atomic_path
+
+WEIGHT_COLUMNS = ("index", "episode_index", "frame_index", "weight")
+
+
+def frame_weights(name: str, ctx: WeightingContext) -> pd.DataFrame:
+    """`index, episode_index, frame_index, weight` for every frame of the dataset, as srpo-train
+    would weigh them with `--weighting=name` (0 for the frames a weighting leaves out; rabc's
+    batch-normalised weights computed over the whole dataset as one batch)."""
+    weighting = get_weighting(name)
+    index, episode_index = dataset_frames(ctx.meta)
+    starts = dict(
+        zip(
+            ctx.meta.episodes["episode_index"], ctx.meta.episodes["dataset_from_index"], strict=True
+        )
+    )
+    frame_index = index - np.array([starts[e] for e in episode_index], dtype=np.int64)
+    weighter = weighting.make(ctx)
+    if weighting.fixed_per_frame:
+        weights = np.asarray(weighter.weights_of(index), dtype=np.float64)
+    else:
+        batch_weights, _ = weighter.compute_batch_weights({"index": torch.as_tensor(index)})
+        weights = batch_weights.detach().cpu().numpy().astype(np.float64)
+    if weighting.successes_only:
+        weights = np.where(np.isin(episode_index, success_episodes(ctx.meta)), weights, 0.0)
+    return pd.DataFrame(
+        {
+            "index": index,
+            "episode_index": episode_index,
+            "frame_index": frame_index,
+            "weight": weights,
+        }
+    )
+
+
+def summarise(frames: pd.DataFrame, meta: LeRobotDatasetMetadata) -> dict:
+    """Effective sample size and the share of weight on failed episodes (when labelled)."""
+    weights = frames["weight"].to_numpy()
+    summary = {
+        "frames": len(frames),
+        "ess_fraction": effective_sample_size(weights) / len(weights),
+        "zero_weight_frames": int((weights == 0).sum()),
+    }
+    if "success" in meta.episodes.column_names:
+        ok = dict(zip(meta.episodes["episode_index"], meta.episodes["success"], strict=True))
+        failed = ~frames["episode_index"].map(ok).astype(bool).to_numpy()
+        summary["weight_share_of_failed_episodes"] = float(weights[failed].sum() / weights.sum())
+    return summary
+
+
+def write_weights(frames: pd.DataFrame, path: Path) -> Path:
+    with atomic_path(path) as tmp:
+        pq.write_table(
+            pa.Table.from_pandas(frames[list(WEIGHT_COLUMNS)], preserve_index=False), tmp
+        )
+    return Path(path)
