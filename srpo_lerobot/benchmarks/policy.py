@@ -36,18 +36,22 @@ from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.paths import POLICY_RECIPES, REPO_ROOT
 from srpo_lerobot.utils.stages import Stage, StageRunner
 
-ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc")
+ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc", "rabc")
+DEFAULT_ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc")
 
 
 @dataclass
 class PolicyBenchConfig:
     tasks: list[str] = field(default_factory=lambda: ["put_apple", "select_card"])
-    arms: list[str] = field(default_factory=lambda: list(ARMS))
+    arms: list[str] = field(default_factory=lambda: list(DEFAULT_ARMS))
     # Training seeds per arm; the dataset is recorded with --seed.
     train_seeds: list[int] = field(default_factory=lambda: [0, 1])
     seed: int = 0
-    # Episodes per task dataset (srpo-record's default failure mix).
+    # Episodes per task dataset.
     num_episodes: int = 300
+    # srpo-record recipe whose mix, image size, fps and seed the recordings use (--task and
+    # --num_episodes from here); None: srpo-record's default (the paper's) failure mix.
+    dataset_recipe: Path | None = None
     # Evaluation episodes per trained policy; every arm and seed is evaluated on the same seeds.
     eval_episodes: int = 100
     # srpo-eval's --seed: episode i uses env seed eval_seed + i, away from the recording's seeds
@@ -76,10 +80,11 @@ def record_and_score(cfg: PolicyBenchConfig, task: str, runner: StageRunner) -> 
         "record",
         [
             "srpo_lerobot.scripts.record",
+            *([f"--config_path={cfg.dataset_recipe}"] if cfg.dataset_recipe else []),
             f"--task={task}",
             f"--num_episodes={cfg.num_episodes}",
             f"--dataset.root={dataset}",
-            f"--seed={cfg.seed}",
+            *([] if cfg.dataset_recipe else [f"--seed={cfg.seed}"]),
             f"--num_workers={cfg.num_workers}",
         ],
         dataset / "meta" / "info.json",
@@ -261,8 +266,15 @@ def summarise_arm(infos: list[dict], seeds: list[int], wall: float, command: str
             np.mean([i["aggregated"]["mean_final_progress"] for i in infos])
         ),
         "final_stages": stages,
+        "mean_steps_to_success": mean_steps_to_success(infos),
         "command": command,
     }
+
+
+def mean_steps_to_success(infos: list[dict]) -> float | None:
+    """Mean episode length of the successful evaluation episodes (None: no success)."""
+    lengths = [e["length"] for i in infos for e in i["per_episode"] if e["success"]]
+    return float(np.mean(lengths)) if lengths else None
 
 
 def merge_with_earlier(output: Path, results: dict, analysis: dict) -> tuple[dict, dict]:

@@ -14,6 +14,7 @@ BENCHMARKS: dict[str, str] = {
     "progress": "srpo_lerobot.benchmarks.progress",
     "online": "srpo_lerobot.benchmarks.online",
     "policy": "srpo_lerobot.benchmarks.policy",
+    "regimes": "srpo_lerobot.benchmarks.regimes",
 }
 
 

@@ -18,7 +18,12 @@ import torch
 from lerobot.datasets import LeRobotDatasetMetadata
 
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, ProgressFileError
-from srpo_lerobot.training.weighting import AWRConfig, RABCConfig, WeightingContext
+from srpo_lerobot.training.weighting import (
+    DEFAULT_WEIGHTING,
+    AWRConfig,
+    RABCConfig,
+    WeightingContext,
+)
 from srpo_lerobot.training.weights_file import frame_weights, summarise, write_weights
 from srpo_lerobot.utils.cli import configure_logging
 
@@ -33,7 +38,7 @@ class WeightsDatasetConfig:
 class WeightsConfig:
     dataset: WeightsDatasetConfig = field(default_factory=WeightsDatasetConfig)
     # A registered weighting (srpo-train --weighting): awr, awr_state, awr_trajectory, bc, ...
-    weighting: str = "awr_state"
+    weighting: str = DEFAULT_WEIGHTING
     awr: AWRConfig = field(default_factory=AWRConfig)
     rabc: RABCConfig = field(default_factory=RABCConfig)
     # The policy's action chunk (rabc compares progress this many frames ahead).

@@ -56,6 +56,7 @@ from srpo_lerobot.datasets.frames import (
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, dataset_frames
 from srpo_lerobot.training.per_sample_loss import PerSampleLossModel, get_per_sample_loss
 from srpo_lerobot.training.weighting import (
+    DEFAULT_WEIGHTING,
     AWRConfig,
     IndexedWeights,
     RABCConfig,
@@ -83,7 +84,7 @@ class SRPOTrainConfig(TrainPipelineConfig):
     dataset: LocalDatasetConfig = field(default_factory=LocalDatasetConfig)
     # Sample weighting, one of srpo_lerobot.training.weighting.WEIGHTINGS: awr, awr_state, awr_trajectory,
     # bc, filtered_bc, rabc.
-    weighting: str = "awr"
+    weighting: str = DEFAULT_WEIGHTING
     awr: AWRConfig = field(default_factory=AWRConfig)
     rabc: RABCConfig = field(default_factory=RABCConfig)
     # Per-frame progress / advantages; defaults to <dataset.root>/srpo_progress.parquet.

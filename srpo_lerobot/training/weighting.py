@@ -256,6 +256,8 @@ def state_partition(
 
 
 AWR_WEIGHTINGS = ("awr", "awr_state", "awr_trajectory")
+# The weighting srpo-train uses unless told otherwise (docs/benchmarks/policy.md says why).
+DEFAULT_WEIGHTING = "awr_state"
 
 
 def awr_frame_weights(

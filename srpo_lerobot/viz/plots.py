@@ -131,3 +131,29 @@ def plot_success_by_round(results: dict, path: Path, levels: Sequence[float]) ->
         ax.set_ylim(-0.02, 1.02)
         ax.legend(fontsize=7, loc="lower right")
     return save_figure(fig, path)
+
+
+def plot_regimes(results: dict, path: Path) -> Path:
+    """Regimes benchmark: per regime and task, each arm's success rate with its 95 % interval
+    (top) and mean steps to success (bottom), so a faster policy is seen beside a surer one."""
+    panels = [(regime, task) for regime, tasks in results.items() for task in tasks]
+    fig, axes = plt.subplots(2, len(panels), figsize=(3.6 * len(panels), 6), squeeze=False)
+    for col, (regime, task) in enumerate(panels):
+        arms = results[regime][task]
+        names = list(arms)
+        x = np.arange(len(names))
+        rates = np.array([arms[a]["success_rate"] for a in names])
+        low = rates - np.array([arms[a]["ci95"][0] for a in names])
+        high = np.array([arms[a]["ci95"][1] for a in names]) - rates
+        top, bottom = axes[0, col], axes[1, col]
+        top.bar(x, rates, yerr=[low, high], color=[f"C{i}" for i in x], capsize=3)
+        top.set_ylim(0, 1.05)
+        top.set_title(f"{regime}: {task}", fontsize=9)
+        top.set_ylabel("success rate")
+        steps = [arms[a]["mean_steps_to_success"] or 0.0 for a in names]
+        bottom.bar(x, steps, color=[f"C{i}" for i in x])
+        bottom.set_ylabel("mean steps to success")
+        for ax in (top, bottom):
+            ax.set_xticks(x, names, rotation=45, ha="right", fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, path)

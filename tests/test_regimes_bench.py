@@ -1,0 +1,52 @@
+"""srpo-bench regimes: one srpo-bench policy run per regime recipe, collected into one schema."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from srpo_lerobot.benchmarks import regimes
+
+
+def test_each_regime_runs_the_policy_bench_on_its_recipe_in_its_own_work_dir(tmp_path):
+    cfg = regimes.RegimesBenchConfig(work_dir=tmp_path, tasks=["put_apple"], arms=["bc", "awr"])
+    scarce = regimes.policy_bench_args(cfg, "scarce")
+    assert scarce[0] == "policy"
+    assert f"--dataset_recipe={regimes.REGIMES['scarce']}" in scarce
+    assert f"--work_dir={tmp_path / 'scarce'}" in scarce
+    assert "--tasks=[put_apple]" in scarce and "--arms=[bc,awr]" in scarce
+    paper = regimes.policy_bench_args(cfg, "paper_mix")
+    assert not any(a.startswith("--dataset_recipe=") for a in paper), "srpo-record's default mix"
+    assert all(recipe is None or recipe.is_file() for recipe in regimes.REGIMES.values())
+
+
+def test_results_keep_the_schema_and_make_a_table_and_a_plot(tmp_path):
+    arm = {
+        "success_rate": 0.5,
+        "ci95": [0.3, 0.7],
+        "n_episodes": 20,
+        "seeds": [0, 1],
+        "mean_steps_to_success": 61.5,
+        "wall_time_s": 9.0,
+        "command": "srpo-bench policy ...",
+    }
+    policy_file = {
+        "put_apple": {"bc": arm, "awr": {**arm, "mean_steps_to_success": None}},
+        "_meta": {},
+    }
+    results = {"scarce": regimes.collect(policy_file, ["bc", "awr", "rabc"])}
+    assert set(results["scarce"]["put_apple"]) == {"bc", "awr"}
+    assert set(results["scarce"]["put_apple"]["bc"]) == set(regimes.ARM_KEYS)
+    table = regimes.markdown(results)
+    assert "| scarce | put_apple | bc | 50.0% [30.0%, 70.0%] | 20 | 61.5 |" in table
+    assert "| scarce | put_apple | awr | 50.0% [30.0%, 70.0%] | 20 | - |" in table
+    png = regimes.plot_regimes(results, tmp_path / "regimes.png")
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_unknown_regime_is_refused(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["x", "--regimes=[clean_only]", f"--work_dir={tmp_path}"])
+    with pytest.raises(ValueError, match="clean_only"):
+        regimes.main()
+    assert not any(tmp_path.iterdir())
