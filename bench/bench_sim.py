@@ -30,6 +30,7 @@ from sim_xarm7.experts import MODES, make_expert
 from sim_xarm7.tasks import TASKS
 from srpo_lerobot.datasets.recording import RecordConfig, RecordDatasetConfig, record
 from srpo_lerobot.utils.atomic_files import write_json_atomically
+from srpo_lerobot.utils.machine import device_description
 
 RECORD_GOAL_REALTIME_FACTOR = 3.0  # issue 3: recording at least 3x real time with both cameras
 
@@ -147,6 +148,7 @@ def main(cfg: BenchSimConfig) -> None:
             "platform": platform.platform(),
             "mujoco": mujoco.__version__,
             "gl": os.environ.get("MUJOCO_GL", ""),
+            "device": device_description("cpu"),
         },
         "record_realtime_factor": recording["realtime_factor"],
         "record_goal_realtime_factor": RECORD_GOAL_REALTIME_FACTOR,

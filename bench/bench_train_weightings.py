@@ -12,7 +12,6 @@ worse. Closed-loop success rates are srpo-eval's job.
 """
 
 import json
-import platform
 import shlex
 import subprocess
 import sys
@@ -39,6 +38,7 @@ from srpo_lerobot.training.weighting import (
     success_episodes,
 )
 from srpo_lerobot.utils.atomic_files import write_json_atomically
+from srpo_lerobot.utils.machine import device_description
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -158,7 +158,7 @@ def main(cfg: BenchTrainConfig) -> None:
                 "steps": cfg.steps,
                 "batch_size": cfg.batch_size,
                 "seed": cfg.seed,
-                "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}",
+                "machine": device_description("cpu"),
                 "results": results,
             },
         )

@@ -37,6 +37,7 @@ from srpo_lerobot.rl.online.loop import LOG_FILE, OnlineConfig, run_online
 from srpo_lerobot.scripts.bench import run_cli
 from srpo_lerobot.utils.atomic_files import write_json_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
+from srpo_lerobot.utils.machine import device_description
 from srpo_lerobot.utils.paths import POLICY_RECIPES
 from srpo_lerobot.viz.plots import plot_success_by_round
 
@@ -311,7 +312,7 @@ def main(cfg: OnlineBenchConfig) -> None:
             results[task][name] = {
                 **summarise_seeds(logs, cfg.window_rounds),
                 "command": "python -m srpo_lerobot.scripts.bench online " + " ".join(sys.argv[1:]),
-                "device": "cpu",
+                "device": device_description("cpu"),
             }
             by_seed = results[task][name]["rounds_to_90_by_seed"]
             print(f"{task} {name}: rounds to 90 % by seed {by_seed}")

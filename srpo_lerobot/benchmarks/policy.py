@@ -34,6 +34,7 @@ from srpo_lerobot.scripts.bench import run_cli
 from srpo_lerobot.training.weighting import AWR_WEIGHTINGS, AWRConfig, awr_frame_weights
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
+from srpo_lerobot.utils.machine import device_description, recipe_torch_device
 from srpo_lerobot.utils.paths import POLICY_RECIPES, REPO_ROOT
 
 ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc")
@@ -353,7 +354,7 @@ def main(cfg: PolicyBenchConfig) -> None:
             "train_args": cfg.train_args,
             "eval_seed": cfg.eval_seed,
             "num_episodes": cfg.num_episodes,
-            "device": "cpu",
+            "device": device_description(recipe_torch_device(cfg.policy_recipe, cfg.train_args)),
             "cpu_count": os.cpu_count(),
             "analysis": analysis,
             "goals": {task: goals(arms) for task, arms in results.items()},

@@ -43,6 +43,7 @@ from srpo_lerobot.rewards.srpo.scoring import (
 from srpo_lerobot.training.weighting import state_features, state_keys
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
+from srpo_lerobot.utils.machine import device_description
 
 logger = logging.getLogger(__name__)
 
@@ -328,6 +329,7 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
             "cpus": os.cpu_count(),
             "torch_threads": torch.get_num_threads(),
             "load_average_1min_at_start": os.getloadavg()[0],
+            "device": device_description("cpu"),
         },
         "encoders": {},
     }

@@ -1,0 +1,30 @@
+"""Result files record the machine they ran on, not a constant."""
+
+import os
+
+import torch
+
+from srpo_lerobot.utils.machine import device_description, recipe_torch_device
+from srpo_lerobot.utils.paths import POLICY_RECIPES
+
+
+def test_device_description_names_this_machine():
+    info = device_description()
+    assert info["torch_device"] == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert info["cpu_count"] == os.cpu_count()
+    assert isinstance(info["cpu"], str) and info["cpu"]
+    assert info["torch"] == torch.__version__
+    if torch.cuda.is_available():
+        assert info["gpu"] == torch.cuda.get_device_name()
+    else:
+        assert info["gpu"] is None
+    assert device_description("cpu")["torch_device"] == "cpu"
+
+
+def test_recipe_torch_device_flag_beats_recipe(tmp_path):
+    recipe = POLICY_RECIPES / "act_state_bench.yaml"
+    assert recipe_torch_device(recipe, []) == "cpu"
+    assert recipe_torch_device(recipe, ["--steps=5", "--policy.device=cuda"]) == "cuda"
+    bare = tmp_path / "bare.yaml"
+    bare.write_text("policy:\n  type: act\n")
+    assert recipe_torch_device(bare, []) is None
