@@ -21,7 +21,7 @@ from srpo_lerobot.scripts.bench import run_cli
 from srpo_lerobot.training.weighting import DEFAULT_WEIGHTING
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
-from srpo_lerobot.utils.machine import device_description
+from srpo_lerobot.utils.machine import device_description, recipe_torch_device
 from srpo_lerobot.utils.paths import DATASET_RECIPES, POLICY_RECIPES
 from srpo_lerobot.viz.plots import plot_regimes
 
@@ -127,7 +127,7 @@ def main(cfg: RegimesBenchConfig) -> None:
             "recipes": {r: None if REGIMES[r] is None else REGIMES[r].name for r in cfg.regimes},
             "policy_recipe": cfg.policy_recipe.name,
             "score_args": cfg.score_args,
-            "device": device_description(),
+            "device": device_description(recipe_torch_device(cfg.policy_recipe, cfg.train_args)),
         },
     }
     write_json_atomically(cfg.output, payload)
