@@ -44,6 +44,7 @@ from srpo_lerobot.training.weighting import state_features, state_keys
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description
+from srpo_lerobot.viz.plots import save_figure
 
 logger = logging.getLogger(__name__)
 
@@ -253,10 +254,7 @@ def plot_curves(results: dict, truths: dict, path: Path, per_kind: int = 4) -> N
             ax.set_xlabel("frame")
             ax.legend(fontsize=6)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure(fig, path, dpi=90)
 
 
 def markdown_table(report: dict) -> str:

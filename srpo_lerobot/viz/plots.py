@@ -19,11 +19,11 @@ SUCCESS_COLOUR = "#2a9d3f"
 FAILURE_COLOUR = "#d1462f"
 
 
-def save_figure(fig: plt.Figure, path: Path) -> Path:
+def save_figure(fig: plt.Figure, path: Path, dpi: int = 110) -> Path:
     """Write a figure as PNG atomically (temp file + rename), so a report never links a torn image."""
     try:
         with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=110, bbox_inches="tight")
+            fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
     finally:
         plt.close(fig)
     return Path(path)

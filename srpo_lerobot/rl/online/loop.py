@@ -21,7 +21,6 @@ group, sample): a resumed run equals an uninterrupted one.
 
 import json
 import logging
-import os
 import shutil
 import time
 from pathlib import Path
@@ -52,7 +51,7 @@ from srpo_lerobot.rl.online.rollouts import (
     load_policy,
 )
 from srpo_lerobot.rl.online.update import DecisionBatch, update_policy
-from srpo_lerobot.utils.atomic_files import write_json_atomically
+from srpo_lerobot.utils.atomic_files import atomic_path, write_json_atomically
 
 logger = logging.getLogger(__name__)
 
@@ -163,24 +162,20 @@ def save_round(
     entry: dict,
     keep_rounds: int = 0,
 ) -> Path:
-    """Write the round's checkpoint into a temp folder, rename it, repoint `last`, then delete
-    all but the newest `keep_rounds` round checkpoints (0: none)."""
+    """Write the round's checkpoint and repoint `last` (both atomically), then delete all but
+    the newest `keep_rounds` round checkpoints (0: none)."""
     rounds = out / ROUNDS_DIR
     final = rounds / f"round_{round_index:04d}"
-    tmp = rounds / f".round_{round_index:04d}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    (tmp / POLICY_DIR).mkdir(parents=True)
-    policy.save_pretrained(tmp / POLICY_DIR)
-    preprocessor.save_pretrained(tmp / POLICY_DIR)
-    postprocessor.save_pretrained(tmp / POLICY_DIR)
-    torch.save({"round": round_index, "optimizer": optimizer.state_dict()}, tmp / TRAINING_STATE)
-    write_json_atomically(tmp / "round.json", entry)
-    shutil.rmtree(final, ignore_errors=True)
-    os.replace(tmp, final)
-    link = rounds / f".{LAST_LINK}.tmp"
-    link.unlink(missing_ok=True)
-    link.symlink_to(final.name)
-    os.replace(link, rounds / LAST_LINK)
+    with atomic_path(final) as tmp:
+        (tmp / POLICY_DIR).mkdir(parents=True)
+        policy.save_pretrained(tmp / POLICY_DIR)
+        preprocessor.save_pretrained(tmp / POLICY_DIR)
+        postprocessor.save_pretrained(tmp / POLICY_DIR)
+        state = {"round": round_index, "optimizer": optimizer.state_dict()}
+        torch.save(state, tmp / TRAINING_STATE)
+        write_json_atomically(tmp / "round.json", entry)
+    with atomic_path(rounds / LAST_LINK) as link:
+        link.symlink_to(final.name)
     if keep_rounds:
         for old in sorted(rounds.glob("round_[0-9]*"))[:-keep_rounds]:
             shutil.rmtree(old)
