@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -58,11 +57,11 @@ from srpo_lerobot.rewards.srpo.scoring import (
 )
 from srpo_lerobot.scripts.train import main as train_main
 from srpo_lerobot.utils.atomic_files import write_json_atomically
+from srpo_lerobot.utils.stages import Stage, StageRunner, describe
 
 logger = logging.getLogger(__name__)
 
 HISTORY_FILENAME = "retrain_history.json"
-PLAN_FILENAME = "round.json"
 
 
 @dataclass
@@ -162,12 +161,20 @@ def eval_config(
     )
 
 
-def run_eval(cfg: SRPORetrainConfig, checkpoint: Path, output_dir: Path) -> dict[str, Any]:
-    """srpo-eval of `checkpoint` into `output_dir`, reusing a finished one."""
-    info_path = output_dir / EVAL_INFO_FILENAME
-    if info_path.is_file():
-        return json.loads(info_path.read_text())
-    return evaluate(eval_config(cfg, checkpoint, output_dir))
+def run_eval(
+    cfg: SRPORetrainConfig, checkpoint: Path, output_dir: Path, runner: StageRunner, upstream=()
+) -> dict[str, Any]:
+    """srpo-eval of `checkpoint` into `output_dir` (a stage: reused when nothing it reads changed)."""
+    eval_cfg = eval_config(cfg, checkpoint, output_dir)
+    stage = Stage(
+        "eval",
+        describe("srpo-eval", config=asdict(eval_cfg)),
+        output_dir / EVAL_INFO_FILENAME,
+        upstream=list(upstream),
+        clear=output_dir,
+    )
+    runner.run(stage, lambda _: evaluate(eval_cfg))
+    return json.loads((output_dir / EVAL_INFO_FILENAME).read_text())
 
 
 def history_row(
@@ -211,10 +218,16 @@ def score_config(cfg: SRPORetrainConfig, dataset: Path | None) -> ScoreConfig:
     )
 
 
-def score(cfg: SRPORetrainConfig, dataset: Path) -> None:
+def score(cfg: SRPORetrainConfig, dataset: Path, runner: StageRunner) -> None:
     """srpo-score of the merged set, references recomputed from all of its successes."""
-    if not (dataset / PROGRESS_FILENAME).is_file():
-        write_outputs(score_dataset(score_config(cfg, dataset)), dataset)
+    score_cfg = score_config(cfg, dataset)
+    stage = Stage(
+        "score",
+        describe("srpo-score", config=asdict(score_cfg)),
+        dataset / PROGRESS_FILENAME,
+        upstream=["merge"],
+    )
+    runner.run(stage, lambda _: write_outputs(score_dataset(score_cfg), dataset))
 
 
 def run_srpo_train(args: list[str]) -> None:
@@ -243,14 +256,16 @@ def training_episodes(previous: Path, previous_dataset: Path, dataset: Path) -> 
 
 
 def train(
-    cfg: SRPORetrainConfig, previous: Path, previous_dataset: Path, dataset: Path, output_dir: Path
+    cfg: SRPORetrainConfig,
+    previous: Path,
+    previous_dataset: Path,
+    dataset: Path,
+    output_dir: Path,
+    runner: StageRunner,
 ) -> Path:
     """Continue the srpo-train run of `previous` on `dataset` for `cfg.steps` more steps."""
     target_step = training_step(previous) + cfg.steps
     checkpoint = output_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
-    if checkpoint.is_dir() and training_step(checkpoint) == target_step:
-        return checkpoint
-    shutil.rmtree(output_dir, ignore_errors=True)
     args = [
         f"--config_path={previous / TRAIN_CONFIG_NAME}",
         "--resume=true",
@@ -263,8 +278,8 @@ def train(
         f"--seed={cfg.seed}",
         *cfg.train_args,
     ]
-    logger.info("srpo-train %s", " ".join(args))
-    run_srpo_train(args)
+    stage = Stage("train", ["srpo-train", *args], checkpoint, upstream=["score"], clear=output_dir)
+    runner.run(stage, lambda argv: run_srpo_train(argv[1:]))
     return checkpoint
 
 
@@ -289,30 +304,11 @@ def start(cfg: SRPORetrainConfig) -> list[dict[str, Any]]:
         )
     dataset, checkpoint = Path(cfg.dataset.root).resolve(), srpo_train_checkpoint(cfg.policy.path)
     eval_dir = cfg.output_dir / "round_000" / "eval"
-    rounds = [
-        history_row(
-            0, dataset, [], checkpoint.resolve(), eval_dir, run_eval(cfg, checkpoint, eval_dir)
-        )
-    ]
+    runner = StageRunner(cfg.output_dir / "round_000" / ".stages")
+    info = run_eval(cfg, checkpoint, eval_dir, runner)
+    rounds = [history_row(0, dataset, [], checkpoint.resolve(), eval_dir, info)]
     write_history(cfg.output_dir, rounds)
     return rounds
-
-
-def check_plan(round_dir: Path, plan: dict[str, Any]) -> None:
-    """An interrupted round may only be continued with the inputs its merged and scored dataset
-    came from (training flags may change: an unfinished training is redone)."""
-    path = round_dir / PLAN_FILENAME
-    plan = json.loads(json.dumps(plan, default=str))
-    if path.is_file():
-        stored = json.loads(path.read_text())
-        if stored != plan:
-            raise ValueError(
-                f"{round_dir} was started with other inputs ({stored}); rerun with those, or "
-                f"delete {round_dir} to start the round afresh"
-            )
-        return
-    round_dir.mkdir(parents=True, exist_ok=True)
-    write_json_atomically(path, plan)
 
 
 def validate(cfg: SRPORetrainConfig) -> list[Path]:
@@ -337,6 +333,10 @@ def validate(cfg: SRPORetrainConfig) -> list[Path]:
     return sources
 
 
+def stage_line(round_index: int, number: int, name: str, what: str) -> None:
+    logger.info("round %d [%d/4 %s] %s", round_index, number, name, what)
+
+
 def retrain(cfg: SRPORetrainConfig) -> list[dict[str, Any]]:
     """Run one round on `cfg.new_episodes`; returns the whole history."""
     sources = validate(cfg)
@@ -356,27 +356,31 @@ def retrain(cfg: SRPORetrainConfig) -> list[dict[str, Any]]:
         Path(previous["dataset"]["root"]),
         Path(previous["checkpoint"]),
     )
-    check_plan(
-        round_dir,
-        {
-            "dataset": str(previous_dataset),
-            "new_episodes": [str(s) for s in sources],
-            "checkpoint": str(previous_checkpoint),
-            "seed": cfg.seed,
-            "score": asdict(cfg.score),
-        },
-    )
+    runner = StageRunner(round_dir / ".stages")
     dataset = round_dir / "dataset"
-    if not dataset.is_dir():
-        logger.info(
-            "round %d: merging %s into %s", round_index, [previous_dataset, *sources], dataset
+    inputs = [previous_dataset, *sources]
+    merged = Stage(
+        "merge", describe("merge", sources=inputs), dataset / "meta" / "info.json", clear=dataset
+    )
+    stage_line(round_index, 1, "merge", f"{len(inputs)} datasets -> {dataset}")
+    runner.run(merged, lambda _: merge(inputs, dataset))
+    new_successes = sum(dataset_summary(s)["successes"] or 0 for s in sources)
+    if new_successes == 0:
+        logger.warning(
+            "round %d: the new episodes hold no success; their failures are scored against the "
+            "%d successes the buffer already holds",
+            round_index,
+            dataset_summary(dataset)["successes"],
         )
-        merge([previous_dataset, *sources], dataset)
-    logger.info("round %d: scoring %s", round_index, dataset)
-    score(cfg, dataset)
-    checkpoint = train(cfg, previous_checkpoint, previous_dataset, dataset, round_dir / "train")
+    stage_line(round_index, 2, "score", str(dataset))
+    score(cfg, dataset, runner)
+    stage_line(round_index, 3, "train", f"{cfg.steps} more steps from {previous_checkpoint}")
+    checkpoint = train(
+        cfg, previous_checkpoint, previous_dataset, dataset, round_dir / "train", runner
+    )
     eval_dir = round_dir / "eval"
-    eval_info = run_eval(cfg, checkpoint, eval_dir)
+    stage_line(round_index, 4, "eval", f"{cfg.eval.num_episodes} episodes of {cfg.eval.task}")
+    eval_info = run_eval(cfg, checkpoint, eval_dir, runner, upstream=["train"])
     added = [str(s) for s in sources]
     rounds.append(
         history_row(round_index, dataset, added, checkpoint.resolve(), eval_dir, eval_info)
