@@ -74,6 +74,75 @@ WRITE_OPTIONS = {
 }
 
 
+def repair_command(root: Path) -> str:
+    return f"srpo-record --repair=true --dataset.root={root}"
+
+
+class UncommittedRecordingError(ValueError):
+    """A dataset with files newer than its last srpo-record commit (a recording killed mid-way)."""
+
+
+def uncommitted_files(root: Path) -> list[str] | None:
+    """Files of `root` written after its last srpo-record commit ([] when consistent), or None
+    when srpo-record did not write it. Frame images / encoder temp dirs count as uncommitted."""
+    state_path = Path(root) / STATE_PATH
+    if not state_path.is_file():
+        return None
+    state = json.loads(state_path.read_text())
+    committed = set(state["files"])
+    extra = [
+        path.relative_to(root).as_posix()
+        for directory in COMMITTED_DIRS
+        for path in sorted((root / directory).rglob("*"))
+        if path.is_file() and path.relative_to(root).as_posix() not in committed
+    ]
+    extra += [p.name + "/" for p in [root / "images", *root.glob("tmp*")] if p.is_dir()]
+    if (root / "meta/info.json").read_text() != state["info_json"]:
+        extra.append("meta/info.json (changed)")
+    return extra
+
+
+def check_committed(root: Path) -> None:
+    """Refuse a dataset whose last srpo-record run died before committing, naming the repair."""
+    extra = uncommitted_files(Path(root))
+    if not extra:
+        return
+    if _locked_by_writer(Path(root)):
+        raise UncommittedRecordingError(
+            f"{root} is being written by a running srpo-record; wait for it to finish"
+        )
+    raise UncommittedRecordingError(
+        f"{root} has an uncommitted tail from an interrupted srpo-record ({len(extra)} files, e.g. "
+        f"{extra[0]}): roll it back to its last commit with `{repair_command(root)}` (or continue "
+        "recording with the same command plus --resume=true)"
+    )
+
+
+def _locked_by_writer(root: Path) -> bool:
+    lock = root / LOCK_PATH
+    if not lock.is_file():
+        return False
+    with lock.open("r") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+    return False
+
+
+# What LeRobotDataset.create writes before srpo-record's first commit record.
+UNSTARTED_FILES = {"meta/info.json", LOCK_PATH}
+
+
+def is_unstarted_recording(root: Path) -> bool:
+    """A folder left by a recording killed before its first commit (or an empty folder): it
+    holds no episode, so a rerun or a resume may start it afresh."""
+    if (root / STATE_PATH).exists():
+        return False
+    files = {p.relative_to(root).as_posix() for p in root.rglob("*") if not p.is_dir()}
+    return files <= UNSTARTED_FILES
+
+
 def lock_for_writing(root: Path) -> IO:
     """Hold an exclusive lock on `root` (released when the returned file closes or the process
     dies), so a second writer, or a rollback under a live writer, cannot happen."""
@@ -112,6 +181,15 @@ class CheckpointedDataset:
         robot_type: str,
     ) -> CheckpointedDataset:
         """A new, empty dataset at `root` (which must not exist) recorded from `recipe`."""
+        if root.exists() and is_unstarted_recording(root):
+            if (root / LOCK_PATH).is_file():
+                lock_for_writing(root).close()  # refuses while its writer is still alive
+            logger.warning(
+                "%s holds no committed episode (a recording stopped before its first commit): "
+                "starting it afresh",
+                root,
+            )
+            shutil.rmtree(root)
         if root.exists():
             raise FileExistsError(f"{root} already exists; it is never overwritten")
         dataset = LeRobotDataset.create(
@@ -168,6 +246,21 @@ class CheckpointedDataset:
         dataset = LeRobotDataset.resume(repo_id, root=root, **WRITE_OPTIONS)
         return cls(dataset, root, repo_id, state, lock)
 
+    @classmethod
+    def repair(cls, root: Path) -> list[str]:
+        """Roll `root` back to its last commit (what a resume does first) without recording;
+        returns the removed files."""
+        if not (root / STATE_PATH).is_file():
+            raise FileNotFoundError(
+                f"{root} has no {STATE_PATH}: nothing srpo-record can repair (it was not written "
+                "by srpo-record, or never committed: record it again)"
+            )
+        lock = lock_for_writing(root)
+        try:
+            return cls._roll_back(root, json.loads((root / STATE_PATH).read_text()))
+        finally:
+            lock.close()
+
     @property
     def committed_episodes(self) -> int:
         return self._state["episodes"]
@@ -220,6 +313,10 @@ class CheckpointedDataset:
             self._dataset = LeRobotDataset.resume(self.repo_id, root=self.root, **WRITE_OPTIONS)
         else:
             self._lock.close()
+
+    def release(self) -> None:
+        """Give up the write lock without committing (the dataset stays at its last commit)."""
+        self._lock.close()
 
     def _add_labels(self, path: Path) -> None:
         table = pq.read_table(path)

@@ -19,6 +19,8 @@ import pyarrow.parquet as pq
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 from lerobot.datasets.video_utils import decode_video_frames_pyav
 
+from srpo_lerobot.datasets.checkpointed_dataset import check_committed
+
 logger = logging.getLogger(__name__)
 
 CAMERA_PREFIX = "observation.images."  # LeRobot's image feature namespace
@@ -91,6 +93,7 @@ def load_metadata(cfg: DatasetConfig) -> LeRobotDatasetMetadata:
             f"{root} is not a LeRobotDataset v3 folder (no meta/info.json); "
             "pass --dataset.root pointing at the folder that holds meta/, data/ and videos/."
         )
+    check_committed(root)  # a recording killed mid-way: name the repair, not a parquet error
     meta = LeRobotDatasetMetadata(cfg.repo_id, root=root)
     for camera in cfg.cameras or [cfg.camera]:
         if camera not in meta.video_keys:
@@ -113,6 +116,22 @@ def dataset_fingerprint(meta: LeRobotDatasetMetadata) -> str:
     for name in ("episode_index", "length", "dataset_from_index", "dataset_to_index"):
         digest.update(np.asarray(meta.episodes[name]).tobytes())
     return digest.hexdigest()[:16]
+
+
+def unscorable_episodes_error(
+    root: Path, repo_id: str, problems: list[tuple[int, str]]
+) -> DatasetError:
+    """One rule for episodes that cannot be read or scored: refuse, naming each and the fix (a
+    dataset without them), rather than score the rest into a file that fits no dataset."""
+    bad = sorted(ep for ep, _ in problems)
+    details = "; ".join(f"episode {ep}: {problem}" for ep, problem in sorted(problems))
+    name = Path(root).name
+    return DatasetError(
+        f"{len(bad)} episode(s) of {root} cannot be scored ({details}). Nothing was written. "
+        "Re-record them, or score and train on a copy without them: `lerobot-edit-dataset "
+        f"--repo_id {repo_id} --root {root} --new_repo_id local/{name}_clean --new_root "
+        f"{root}_clean --operation.type delete_episodes --operation.episode_indices '{bad}'`"
+    )
 
 
 def _success_labels(meta: LeRobotDatasetMetadata, cfg: DatasetConfig) -> np.ndarray | None:
@@ -149,6 +168,8 @@ class EpisodeReader:
         self.cfg = cfg
         self.meta = load_metadata(cfg)
         self.root = Path(self.meta.root)
+        # meta/episodes row of each episode_index: rows need not be in episode order
+        self._rows = {int(e): r for r, e in enumerate(self.meta.episodes["episode_index"])}
         self.labelled = True
         try:
             self.success = _success_labels(self.meta, cfg)
@@ -173,8 +194,14 @@ class EpisodeReader:
     def indices(self) -> list[int]:
         return episode_indices(self.meta, self.cfg)
 
+    def _episode_row(self, ep_idx: int) -> dict:
+        return self.meta.episodes[self._rows[ep_idx]]
+
     def _episode_table(self, ep_idx: int) -> dict[str, np.ndarray]:
-        path = self.root / self.meta.get_data_file_path(ep_idx)
+        ep = self._episode_row(ep_idx)
+        path = self.root / self.meta.data_path.format(
+            chunk_index=ep["data/chunk_index"], file_index=ep["data/file_index"]
+        )
         if path != self._table_path:
             self._table = pq.read_table(path, columns=self._columns)
             self._table_path = path
@@ -190,13 +217,11 @@ class EpisodeReader:
         cols = self._episode_table(ep_idx)
         length = len(cols["index"])
         if length == 0:
-            raise DatasetError(
-                f"Episode {ep_idx} has no frames in {self.meta.get_data_file_path(ep_idx)}."
-            )
+            raise DatasetError(f"Episode {ep_idx} has no frames in {self._table_path}.")
         order = np.argsort(cols["frame_index"], kind="stable")
         cols = {k: v[order] for k, v in cols.items()}
         if self.success is not None:
-            success = bool(self.success[ep_idx])
+            success = bool(self.success[self._rows[ep_idx]])
         else:
             success = bool(np.asarray(cols[self.cfg.success_key]).reshape(length, -1)[-1, 0])
         task = self.tasks[int(cols["task_index"][0])]
@@ -227,8 +252,12 @@ class EpisodeReader:
         return frames[0] if len(frames) == 1 else np.concatenate(frames, axis=-1)
 
     def _decode_camera(self, ep_idx: int, key: str, timestamps: np.ndarray) -> np.ndarray:
-        ep = self.meta.episodes[ep_idx]
-        path = self.root / self.meta.get_video_file_path(ep_idx, key)
+        ep = self._episode_row(ep_idx)
+        path = self.root / self.meta.video_path.format(
+            video_key=key,
+            chunk_index=ep[f"videos/{key}/chunk_index"],
+            file_index=ep[f"videos/{key}/file_index"],
+        )
         if not path.is_file():
             raise DatasetError(f"Episode {ep_idx}: video {path} for {key} is missing.")
         start = float(ep[f"videos/{key}/from_timestamp"])

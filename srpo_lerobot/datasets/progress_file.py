@@ -3,11 +3,15 @@ reader that checks it describes the dataset it is used with (train, viz, benchma
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 from lerobot.datasets import LeRobotDatasetMetadata
+
+from srpo_lerobot.datasets.episodes import dataset_fingerprint
 
 PROGRESS_FILENAME = "srpo_progress.parquet"
 PROGRESS_COLUMNS = (
@@ -20,6 +24,11 @@ PROGRESS_COLUMNS = (
     "progress_sparse",
     "progress_dense",
 )
+# Columns that must be finite: NaN progress would train silently (awr_trajectory takes the
+# last non-NaN value, rabc drops the frames).
+FINITE_COLUMNS = ("progress", "delta", "advantage", "progress_sparse", "progress_dense")
+# Schema metadata key of the scored dataset's fingerprint (episodes.dataset_fingerprint).
+FINGERPRINT_KEY = b"srpo.dataset_fingerprint"
 SCORE_HINT = "run `srpo-score --dataset.root={root}` on this dataset to (re)write it"
 
 
@@ -61,6 +70,37 @@ def load_progress(path: Path, meta: LeRobotDatasetMetadata) -> pd.DataFrame:
             f"{path} has frame indices / episode indices that differ from the dataset at "
             f"{meta.root}: it was scored on another dataset; {hint}."
         )
-    if not np.isfinite(progress["advantage"].to_numpy()).all():
-        raise ProgressFileError(f"{path} has non-finite advantages: {hint}.")
+    check_fingerprint(path, meta, hint)
+    for column in FINITE_COLUMNS:
+        bad = ~np.isfinite(progress[column].to_numpy())
+        if bad.any():
+            first = int(progress["episode_index"].to_numpy()[bad][0])
+            raise ProgressFileError(
+                f"{path} has {int(bad.sum())} non-finite {column} values (first in episode "
+                f"{first}): {hint}."
+            )
     return progress
+
+
+def recording_fingerprint(meta: LeRobotDatasetMetadata) -> str:
+    """`dataset_fingerprint` (info.json and the episode table: the layout) plus the per-episode
+    means LeRobot stores (the content): two recordings with the same layout differ here."""
+    digest = hashlib.sha256(dataset_fingerprint(meta).encode())
+    for name in sorted(meta.episodes.column_names):
+        if name.startswith("stats/") and name.endswith("/mean"):
+            digest.update(np.asarray(meta.episodes[name], dtype=np.float64).tobytes())
+    return f"{dataset_fingerprint(meta)}-{digest.hexdigest()[:8]}"
+
+
+def check_fingerprint(path: Path, meta: LeRobotDatasetMetadata, hint: str) -> None:
+    """The dataset fingerprint srpo-score stored in the file's metadata (absent in files that
+    predate it) must be the dataset's: same frame layout is not the same recording."""
+    stored = (pq.read_schema(path).metadata or {}).get(FINGERPRINT_KEY)
+    if stored is None:
+        return
+    current = recording_fingerprint(meta)
+    if stored.decode() != current:
+        raise ProgressFileError(
+            f"{path} was scored on another dataset (fingerprint {stored.decode()}) than the one at "
+            f"{meta.root} (fingerprint {current}), though their frames line up: {hint}."
+        )

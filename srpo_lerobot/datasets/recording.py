@@ -73,6 +73,9 @@ class RecordConfig:
     num_workers: int = 2
     # Continue an interrupted recording at --dataset.root instead of refusing an existing root.
     resume: bool = False
+    # Only roll --dataset.root back to its last commit (drop what a killed run left uncommitted)
+    # and exit; --resume=true does the same before it records on.
+    repair: bool = False
 
     def recipe(self) -> dict[str, Any]:
         """The fields a resumed recording must share with the stored one."""
@@ -102,7 +105,10 @@ def validate(cfg: RecordConfig) -> tuple[tuple[str, ...], dict[str, float]]:
         raise ValueError(f"--dataset.commit_every must be >= 1, got {cfg.dataset.commit_every}")
     # The env's own checks (image size, fps vs physics step), before any file is written.
     XArm7Env(tasks[0], image_size=cfg.image_size, fps=cfg.fps, render_mode=None).close()
-    if cfg.dataset.root.exists() and not cfg.resume:
+    from srpo_lerobot.datasets.checkpointed_dataset import is_unstarted_recording
+
+    root = cfg.dataset.root
+    if root.exists() and not cfg.resume and not is_unstarted_recording(root):
         raise FileExistsError(
             f"{cfg.dataset.root} already exists; pass --resume=true to continue recording it, "
             "or choose a new --dataset.root (an existing dataset is never overwritten)"
@@ -117,10 +123,13 @@ def _raise_keyboard_interrupt(signum: int, frame: Any) -> None:
 def open_dataset(cfg: RecordConfig) -> CheckpointedDataset:
     """Create the dataset, or reopen it (rolled back to its last commit) when resuming."""
     # LeRobot is imported here, not at the top: spawned simulation workers re-import this module.
-    from srpo_lerobot.datasets.checkpointed_dataset import CheckpointedDataset
+    from srpo_lerobot.datasets.checkpointed_dataset import (
+        CheckpointedDataset,
+        is_unstarted_recording,
+    )
 
     root = cfg.dataset.root
-    if root.exists():
+    if root.exists() and not is_unstarted_recording(root):
         return CheckpointedDataset.resume(root, cfg.dataset.repo_id, cfg.recipe())
     return CheckpointedDataset.create(
         root,
@@ -195,7 +204,11 @@ def record_into(
         progress.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        writer.commit(reopen=False)  # an interrupted run still keeps every saved episode
+        try:
+            writer.commit(reopen=False)  # an interrupted run still keeps every saved episode
+        except BaseException:
+            writer.release()  # e.g. a full disk: a repair or resume may follow in this process
+            raise
     wall = time.perf_counter() - start
     episodes = sum(outcomes.values())
     return {

@@ -2,12 +2,14 @@
 
     srpo-record --task=put_apple --num_episodes=50 --dataset.root=datasets/apple --seed=0
     srpo-record --config_path=datasets/paper_mix.yaml --dataset.root=datasets/paper_mix
+    srpo-record --repair=true --dataset.root=DIR   # drop what a killed run left uncommitted
 
 Workers simulate and render; the main process writes episodes in index order, so the dataset
 depends only on the seed. Every episode's mode is drawn from the failure mix; its label is the
 env's success detector (a planned success that fails is stored as a failure).
 """
 
+import errno
 import logging
 import os
 import sys
@@ -31,6 +33,9 @@ def main() -> None:
     # `--resume` alone reads as --resume=true (draccus wants a value for booleans).
     args = ["--resume=true" if arg == "--resume" else arg for arg in sys.argv[1:]]
     cfg = draccus.parse(RecordConfig, args=args)
+    if cfg.repair:
+        repair(cfg)
+        return
     try:
         tasks, mix = validate(cfg)
         writer = open_dataset(cfg)
@@ -43,8 +48,36 @@ def main() -> None:
             f"srpo-record: interrupted; {cfg.dataset.root} keeps its {writer.committed_episodes} saved "
             "episodes. Run the same command with --resume=true to continue."
         )
+    except OSError as error:
+        if error.errno != errno.ENOSPC:
+            raise
+        sys.exit(
+            f"srpo-record: error: the disk is full ({error}); {cfg.dataset.root} keeps its "
+            f"{writer.committed_episodes} committed episodes. Free some space, then run the same "
+            "command with --resume=true (it rolls back the uncommitted tail first)."
+        )
     logger.info("recorded %s", {k: v for k, v in summary.items() if k != "outcomes"})
     logger.info("config %s", asdict(cfg))
+
+
+def repair(cfg) -> None:
+    """`--repair=true`: roll the dataset back to its last commit, record nothing."""
+    from srpo_lerobot.datasets.checkpointed_dataset import CheckpointedDataset
+
+    if cfg.dataset.root is None or not cfg.dataset.root.is_dir():
+        sys.exit(
+            f"srpo-record: error: --repair=true needs an existing --dataset.root (got {cfg.dataset.root})"
+        )
+    try:
+        removed = CheckpointedDataset.repair(cfg.dataset.root)
+    except (OSError, ValueError) as error:
+        sys.exit(f"srpo-record: error: {error}")
+    if removed:
+        print(
+            f"repaired {cfg.dataset.root}: removed {len(removed)} uncommitted files ({', '.join(removed)})"
+        )
+    else:
+        print(f"{cfg.dataset.root} is consistent with its last commit; nothing to repair")
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ def main(cfg: ScoreConfig) -> None:
     stop_on_sigterm()
     try:
         result = score_dataset(cfg)
-    except (DatasetError, FileNotFoundError, ValueError) as err:
+    except (DatasetError, FileNotFoundError, ValueError, BlockingIOError) as err:
         print(f"srpo-score: error: {err}", file=sys.stderr)
         sys.exit(2)
     result.summary["command"] = " ".join(sys.argv)

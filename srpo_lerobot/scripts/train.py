@@ -14,12 +14,14 @@ sum(w * l) / sum(w) over the global batch.
 import sys
 from pathlib import Path
 
+from draccus.utils import ParsingError
 from lerobot.configs import parser
 from lerobot.configs.train import TRAIN_CONFIG_NAME
 from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
 
-from srpo_lerobot.training.trainer import train
-from srpo_lerobot.utils.cli import stop_on_sigterm
+from srpo_lerobot.training.checks import DiskFullError, TrainingInterrupted
+from srpo_lerobot.training.trainer import NonFiniteLossError, train
+from srpo_lerobot.utils.cli import fail, stop_on_sigterm
 
 
 def resume_argv(argv: list[str]) -> list[str]:
@@ -41,10 +43,26 @@ def resume_argv(argv: list[str]) -> list[str]:
 def main() -> None:
     # The project's own policies (srpo_lerobot.policies.*) register their configs and losses.
     parser.load_plugin("srpo_lerobot.policies")
-    # LeRobot's config parser reads sys.argv, so the resume shorthand is expanded in place.
-    sys.argv[1:] = resume_argv(sys.argv[1:])
     stop_on_sigterm()
-    train()
+    try:
+        # LeRobot's config parser reads sys.argv, so the resume shorthand is expanded in place.
+        sys.argv[1:] = resume_argv(sys.argv[1:])
+        train()
+    except TrainingInterrupted as interrupted:
+        fail(f"srpo-train: {interrupted}", 130)
+    except (DiskFullError, NonFiniteLossError) as error:
+        fail(f"srpo-train: error: {error}", 1)
+    except (ValueError, FileNotFoundError, FileExistsError, ParsingError) as error:
+        # user errors (flags, config __post_init__, dataset, progress file): one line, no frames
+        fail(f"srpo-train: error: {root_cause(error)}")
+
+
+def root_cause(error: BaseException) -> BaseException:
+    """draccus wraps a config's __post_init__ error in "Couldn't instantiate class ...": the
+    innermost error is the one that names the flag."""
+    while isinstance(error, ParsingError) and error.__cause__ is not None:
+        error = error.__cause__
+    return error
 
 
 if __name__ == "__main__":

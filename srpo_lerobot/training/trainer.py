@@ -11,6 +11,7 @@ sum(w * l) / sum(w) over the global batch.
     accelerate launch --num_processes=2 -m srpo_lerobot.scripts.train ...      # several GPUs / machines
 """
 
+import errno
 import logging
 import math
 from dataclasses import dataclass, field
@@ -50,10 +51,18 @@ from lerobot.utils.random_utils import set_seed
 from lerobot.utils.utils import cycle, init_logging
 from tqdm import tqdm
 
+from srpo_lerobot.datasets.checkpointed_dataset import check_committed
 from srpo_lerobot.datasets.frames import (
     use_policy_frames_reader,
 )
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, dataset_frames
+from srpo_lerobot.training.checks import (
+    DiskFullError,
+    TrainingInterrupted,
+    check_checkpoint_files,
+    resume_hint,
+    warn_on_progress_mismatch,
+)
 from srpo_lerobot.training.per_sample_loss import PerSampleLossModel, get_per_sample_loss
 from srpo_lerobot.training.weighting import (
     AWRConfig,
@@ -128,6 +137,8 @@ class SRPOTrainConfig(TrainPipelineConfig):
             )
         if self.seed is None:
             raise ValueError("--seed is required: runs must be reproducible")
+        if self.steps < 1:
+            raise ValueError(f"--steps must be >= 1 (training steps to run), got {self.steps}")
         unsupported = self.unsupported_options()
         if unsupported:
             raise ValueError(
@@ -144,6 +155,7 @@ class SRPOTrainConfig(TrainPipelineConfig):
                 f"No LeRobotDataset at --dataset.root={self.dataset.root} (meta/info.json is "
                 "missing): record one with srpo-record, or fix the path."
             )
+        check_committed(Path(self.dataset.root))
         if not self.dataset.repo_id:
             self.dataset.repo_id = f"local/{Path(self.dataset.root).name}"
         get_per_sample_loss(self.policy.type)
@@ -213,10 +225,23 @@ class NonFiniteLossError(RuntimeError):
 @parser.wrap()
 def train(cfg: SRPOTrainConfig) -> Path:
     """Train `cfg.policy` with weighted per-sample losses; returns the last checkpoint dir."""
+    cfg.validate()
+    if cfg.resume:  # before LeRobot loads them: its errors do not name the file
+        check_checkpoint_files(Path(cfg.checkpoint_path))
+    try:
+        return _train(cfg)
+    except KeyboardInterrupt:
+        raise TrainingInterrupted(resume_hint(cfg.output_dir, "interrupted")) from None
+    except OSError as error:
+        if error.errno != errno.ENOSPC:
+            raise
+        raise DiskFullError(resume_hint(cfg.output_dir, f"the disk is full ({error})")) from None
+
+
+def _train(cfg: SRPOTrainConfig) -> Path:
     from accelerate import Accelerator
     from accelerate.utils import DistributedDataParallelKwargs
 
-    cfg.validate()
     # As lerobot-train: `--policy.use_amp` picks torch.autocast's default dtype for the device.
     autocast_dtype = torch.get_autocast_dtype(torch.device(cfg.policy.device).type)
     accelerator = Accelerator(
@@ -255,6 +280,7 @@ def train(cfg: SRPOTrainConfig) -> Path:
     )
     if is_main:
         logging.info(f"weighting {cfg.weighting}: {weighter.get_stats()}")
+        warn_on_progress_mismatch(cfg.weighting, Path(cfg.progress_path), meta, policy.config)
 
     step = 0
     sampler_args = dict(

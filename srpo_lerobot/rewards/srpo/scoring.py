@@ -30,8 +30,13 @@ from srpo_lerobot.datasets.episodes import (
     Episode,
     EpisodeReader,
     dataset_fingerprint,
+    unscorable_episodes_error,
 )
-from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME
+from srpo_lerobot.datasets.progress_file import (
+    FINGERPRINT_KEY,
+    PROGRESS_FILENAME,
+    recording_fingerprint,
+)
 from srpo_lerobot.rewards.srpo.advantages import AdvantageConfig, BinnedDeltaMoments, progress_delta
 from srpo_lerobot.rewards.srpo.clusters import ClusterConfig, SuccessClusters, fit_success_clusters
 from srpo_lerobot.rewards.srpo.encoders import Encoder, EncoderConfig, make_encoder
@@ -48,11 +53,13 @@ from srpo_lerobot.rewards.srpo.progress import (
     success_progress,
 )
 from srpo_lerobot.utils.atomic_files import atomic_path, write_json_atomically
+from srpo_lerobot.utils.locks import exclusive_lock
 
 logger = logging.getLogger(__name__)
 
 SUMMARY_FILE = "srpo_progress.json"
 CACHE_DIR = ".srpo_cache"
+CACHE_LOCK = "lock"
 # Failures' prefix embeddings wider than this are recomputed in pass 2 rather than cached
 # (the pixel baseline's 27k-wide frames would need GBs of disk).
 MAX_CACHED_WIDTH = 4096
@@ -149,10 +156,11 @@ def _encode_pass(
     cfg: ProgressConfig,
     cache: Path,
     successes_only: bool = False,
-) -> tuple[list[dict], list[dict]]:
-    """Pass 1: encode each episode once; returns per-episode records and skipped episodes."""
+) -> list[dict]:
+    """Pass 1: encode each episode once; returns per-episode records. An episode that cannot be
+    scored (undecodable video, NaN) is reported with all the others, then the run refuses."""
     cache.mkdir(parents=True, exist_ok=True)
-    records, skipped = [], []
+    records, problems = [], []
     indices = reader.indices
     if successes_only:
         labels = [reader.read(i, decode=False) for i in indices]
@@ -163,38 +171,39 @@ def _encode_pass(
             with np.load(path, allow_pickle=False) as saved:
                 record = {k: saved[k] for k in saved.files}
         else:
-            episode = reader.read(ep_idx)
+            try:
+                episode = reader.read(ep_idx)
+            except DatasetError as error:  # e.g. a truncated video
+                problems.append((ep_idx, str(error)))
+                continue
             problem = _problem(episode, None)
             embeddings = None if problem else prefix_embeddings(encoder, episode.frames, cfg)
             problem = problem or _problem(episode, embeddings)
+            if problem:
+                problems.append((ep_idx, problem))
+                continue
             record = {
                 "episode_index": np.int64(ep_idx),
                 "task": np.str_(episode.task),
                 "success": np.bool_(episode.success),
-                "problem": np.str_(problem or ""),
                 "index": episode.index,
                 "frame_index": episode.frame_index,
+                "video": embeddings[-1],
             }
-            if not problem:
-                record["video"] = embeddings[-1]
-                if episode.success:
-                    record["progress"] = success_progress(
-                        distances(embeddings, embeddings[-1:], encoder.metric)
-                    )
-                if embeddings.shape[1] <= MAX_CACHED_WIDTH:
-                    record["prefix"] = embeddings.astype(np.float32)
+            if episode.success:
+                record["progress"] = success_progress(
+                    distances(embeddings, embeddings[-1:], encoder.metric)
+                )
+            if embeddings.shape[1] <= MAX_CACHED_WIDTH:
+                record["prefix"] = embeddings.astype(np.float32)
             _atomic_npz(path, **record)
         # prefix embeddings stay on disk until pass 2: memory holds one episode's at a time
         record = {k: (v.item() if v.ndim == 0 else v) for k, v in record.items() if k != "prefix"}
         record["cache_path"] = path
-        if record["problem"]:
-            logger.warning("Episode %d not scored: %s", record["episode_index"], record["problem"])
-            skipped.append(
-                {"episode_index": int(record["episode_index"]), "problem": record["problem"]}
-            )
-            continue
         records.append(record)
-    return records, skipped
+    if problems:
+        raise unscorable_episodes_error(reader.root, reader.meta.repo_id, problems)
+    return records
 
 
 def _cache_key(reader: EpisodeReader, encoder: Encoder, cfg: ProgressConfig) -> str:
@@ -219,7 +228,17 @@ def _task_references(
 
 
 def score_dataset(cfg: ScoreConfig) -> ScoreResult:
-    """Score every frame of `cfg.dataset`; writes nothing (see `write_outputs`)."""
+    """Score every frame of `cfg.dataset`; writes nothing (see `write_outputs`). One run at a
+    time per output folder: runs there share its cache (and default world-model folder)."""
+    out_dir = Path(cfg.output_dir or cfg.dataset.root or "")
+    if not (cfg.output_dir or out_dir.is_dir()):  # no dataset there: _score_dataset says so
+        return _score_dataset(cfg)
+    busy = f"another srpo-score run is using {out_dir / CACHE_DIR}; wait for it to finish, or score into another --output_dir"
+    with exclusive_lock(out_dir / CACHE_DIR / CACHE_LOCK, busy):
+        return _score_dataset(cfg)
+
+
+def _score_dataset(cfg: ScoreConfig) -> ScoreResult:
     cfg.validate()
     began = time.perf_counter()
     reader = EpisodeReader(cfg.dataset)
@@ -230,7 +249,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
 
     encode_began = time.perf_counter()
     cache = out_dir / CACHE_DIR / _cache_key(reader, encoder, cfg.progress)
-    records, skipped = _encode_pass(reader, encoder, cfg.progress, cache)
+    records = _encode_pass(reader, encoder, cfg.progress, cache)
     tasks = sorted({r["task"] for r in records})
     if cfg.progress.reference_root is not None:
         ref_reader = EpisodeReader(
@@ -239,7 +258,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
             )
         )
         ref_cache = out_dir / CACHE_DIR / ("ref_" + _cache_key(ref_reader, encoder, cfg.progress))
-        ref_records, _ = _encode_pass(
+        ref_records = _encode_pass(
             ref_reader, encoder, cfg.progress, ref_cache, successes_only=True
         )
         references = _task_references(ref_records, [], encoder.metric, cfg.clusters)
@@ -322,7 +341,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
         )
         row += n
     if not episodes:
-        raise DatasetError(f"No episode of {reader.root} could be scored: {skipped}")
+        raise DatasetError(f"No episode of {reader.root} to score: check --dataset.episodes")
     table = {k: np.concatenate(v) for k, v in columns.items()}
     for k in ("progress", "delta", "advantage", "centre_distance"):
         table[k] = table[k].astype(np.float32)
@@ -335,6 +354,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
         "dataset": {
             "root": str(reader.root),
             "fingerprint": dataset_fingerprint(reader.meta),
+            "recording_fingerprint": recording_fingerprint(reader.meta),
             "camera": cfg.dataset.camera,
             "success_key": cfg.dataset.success_key,
         },
@@ -369,9 +389,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
             "successes": sum(e["success"] for e in episodes),
             "failures": sum(not e["success"] for e in episodes),
             "frames": total_frames,
-            "skipped": len(skipped),
         },
-        "skipped_episodes": skipped,
         "unshaped_tasks": unshaped,
         "timings": {
             "encoder_build_s": fit_seconds,
@@ -389,6 +407,8 @@ def write_outputs(result: ScoreResult, out_dir: Path) -> tuple[Path, Path]:
     """Write the parquet and JSON atomically."""
     parquet_path, json_path = out_dir / PROGRESS_FILENAME, out_dir / SUMMARY_FILE
     with atomic_path(parquet_path) as tmp:
-        pq.write_table(pa.table(result.table), tmp)
+        fingerprint = result.summary["dataset"]["recording_fingerprint"].encode()
+        table = pa.table(result.table).replace_schema_metadata({FINGERPRINT_KEY: fingerprint})
+        pq.write_table(table, tmp)
     write_json_atomically(json_path, result.summary, default=str)
     return parquet_path, json_path

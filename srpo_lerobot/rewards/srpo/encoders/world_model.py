@@ -13,14 +13,14 @@ import copy
 import hashlib
 import json
 import logging
-import tempfile
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 from tqdm import tqdm
 
@@ -28,12 +28,14 @@ from srpo_lerobot.datasets.episodes import EpisodeReader, dataset_fingerprint
 from srpo_lerobot.rewards.srpo.encoders.base import register_encoder
 from srpo_lerobot.rewards.srpo.encoders.cnn import FrameCNN, FrameCNNConfig, FrameCNNEncoder
 from srpo_lerobot.utils.atomic_files import atomic_path, write_json_atomically
+from srpo_lerobot.utils.safetensors_files import read_safetensors
 
 logger = logging.getLogger(__name__)
 
 CHECKPOINT_WEIGHTS = "model.safetensors"
 CHECKPOINT_CONFIG = "config.json"
 PARTIAL_STATE = "training_state.pt"
+FRAMES_WORKDIR = ".frames_tmp"  # decoded training frames, removed when the fit ends
 
 
 @dataclass
@@ -147,8 +149,15 @@ def fit_world_model(
             start_step, losses = state["step"], state["losses"]
             logger.info("Resuming world-model fit at step %d", start_step)
     began = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="srpo_wm_") as workdir:
-        frames, starts = collect_frames(reader, cfg.frame_stride, Path(workdir))
+    # The decoded frames (GBs for a large dataset) live in the checkpoint's own folder, not the
+    # system temp: a fit killed with -9 leaves them where the next fit (or resume) removes them.
+    workdir = save_to / FRAMES_WORKDIR
+    if workdir.exists():
+        logger.info("Removing %s left by an interrupted fit", workdir)
+        shutil.rmtree(workdir)
+    workdir.mkdir()
+    try:
+        frames, starts = collect_frames(reader, cfg.frame_stride, workdir)
         lengths = np.diff(starts)
         weights = lengths / lengths.sum()
         bar = tqdm(
@@ -198,6 +207,8 @@ def fit_world_model(
                 with atomic_path(partial) as tmp:
                     torch.save(state, tmp)
         del frames
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
     record = {
         "type": "world_model",
         "recipe": recipe,
@@ -275,7 +286,12 @@ class WorldModelEncoder(FrameCNNEncoder):
         record = json.loads((folder / CHECKPOINT_CONFIG).read_text())
         saved = record["config"]
         network = FrameCNN(saved["width"], saved["latent_dim"])
-        network.load_state_dict(load_file(folder / CHECKPOINT_WEIGHTS))
+        weights = read_safetensors(
+            folder / CHECKPOINT_WEIGHTS,
+            f"delete {folder} and score again without --encoder.path (the world model is refitted), "
+            "or refit it with `python -m srpo_lerobot.scripts.fit_encoder --dataset.root=DIR`",
+        )
+        network.load_state_dict(weights)
         cfg = copy.copy(cfg)
         cfg.width, cfg.latent_dim = saved["width"], saved["latent_dim"]
         encoder = cls(cfg, network)

@@ -1,0 +1,92 @@
+"""srpo-train's checks of what it is about to train on, and the one-line answers to faults
+(interruption, full disk, a corrupt checkpoint), each naming the way back."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.datasets import LeRobotDatasetMetadata
+from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK
+
+from srpo_lerobot.utils.safetensors_files import check_safetensors
+
+AWR_FAMILY = ("awr", "awr_state", "awr_trajectory")
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C / SIGTERM during training; the message names the resume command."""
+
+
+class DiskFullError(RuntimeError):
+    """ENOSPC while writing a checkpoint; the message names the fix and the resume command."""
+
+
+def resume_hint(output_dir: Path, what: str) -> str:
+    """`what` happened to the run at `output_dir`: how to go on from its last checkpoint."""
+    last = Path(output_dir) / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK
+    if last.is_dir():
+        return (
+            f"{what}; {last.resolve().name} is its last checkpoint: free what is needed and "
+            f"resume with `srpo-train --resume=true --output_dir={output_dir}`"
+        )
+    return (
+        f"{what} before its first checkpoint (see --save_freq); nothing to resume: delete "
+        f"{output_dir} and run the same command again"
+    )
+
+
+def check_checkpoint_files(checkpoint_dir: Path) -> None:
+    """Every safetensors file of the checkpoint to resume is complete (e.g. not cut by a full disk)."""
+    earlier = sorted(p.name for p in checkpoint_dir.resolve().parent.iterdir() if p.name.isdigit())
+    fix = (
+        f"resume from an earlier checkpoint (of {earlier}: `ln -sfn STEP "
+        f"{checkpoint_dir.parent / LAST_CHECKPOINT_LINK}`), or train into a new --output_dir"
+    )
+    for path in sorted(checkpoint_dir.rglob("*.safetensors")):
+        check_safetensors(path, fix)
+
+
+def _summary(progress_path: Path) -> dict:
+    """srpo-score's summary beside the progress file ({} when there is none, e.g. hand-made)."""
+    path = progress_path.with_suffix(".json")
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def warn_on_progress_mismatch(
+    weighting: str, progress_path: Path, meta: LeRobotDatasetMetadata, policy: PreTrainedConfig
+) -> None:
+    """Warn (once per run) where the progress file cannot do what the weighting expects."""
+    if weighting not in AWR_FAMILY:
+        return
+    summary = _summary(progress_path)
+    successes = summary.get("counts", {}).get("successes")
+    if successes is None and "success" in meta.episodes.column_names:
+        successes = sum(bool(s) for s in meta.episodes["success"])
+    if successes == 0:
+        logging.warning(
+            f"The dataset at {meta.root} has no successful episode: SRPO has no success to refer "
+            f"to, so every progress is flat and --weighting={weighting} trains as plain BC. Record "
+            "or add successful episodes, or train with --weighting=bc to say so."
+        )
+    horizon = summary.get("advantage", {}).get("horizon")
+    steps = getattr(policy, "n_action_steps", None)
+    if horizon is None or steps is None:
+        return
+    if horizon >= 1 and horizon != steps:
+        logging.warning(
+            f"{progress_path} was scored with --advantage.horizon={horizon}, but the policy acts "
+            f"in chunks of --policy.n_action_steps={steps}: the advantages measure progress over "
+            f"another span than a chunk. Rescore with --advantage.horizon={steps}, or set "
+            f"--policy.n_action_steps={horizon}."
+        )
+    elif horizon == 0 and steps > 1:
+        logging.info(
+            f"{progress_path} holds one-step advantages (--advantage.horizon=0, the paper's); the "
+            f"policy acts {steps} steps per chunk: --advantage.horizon={steps} scores whole chunks."
+        )
