@@ -195,8 +195,9 @@ def test_record_killed_before_its_first_commit_starts_afresh(tmp_path, caplog):
     user_folder = tmp_path / "mine"
     user_folder.mkdir()
     (user_folder / "notes.txt").write_text("keep me")
-    with pytest.raises(FileExistsError):
-        open_dataset(config(user_folder))
+    with pytest.raises(FileExistsError, match="--resume"):
+        record(config(user_folder))
+    assert [p.name for p in user_folder.iterdir()] == ["notes.txt"]
 
 
 def test_record_on_a_full_disk_says_so_and_resumes(tmp_path, monkeypatch, capsys):
@@ -241,7 +242,8 @@ def test_train_refuses_no_steps(train_root, tmp_path, monkeypatch, capsys, steps
         monkeypatch, capsys, f"--dataset.root={train_root}", *TINY_ACT, f"--steps={steps}",
         f"--output_dir={out}", "--seed=0",
     )  # fmt: skip
-    assert code == 2 and f"--steps must be >= 1, got {steps}" in err and not out.exists()
+    assert code == 2 and "--steps must be >= 1" in err and f"got {steps}" in err
+    assert not out.exists()
 
 
 def test_train_validation_error_is_one_line(train_root, tmp_path, monkeypatch, capsys):
@@ -288,7 +290,8 @@ def test_train_on_a_full_disk_says_so(train_root, tmp_path, monkeypatch, capsys)
     out = tmp_path / "run"
     args = [f"--dataset.root={train_root}", *TINY_ACT, "--steps=2", "--save_freq=1"]
     code, err = train_cli(monkeypatch, capsys, *args, f"--output_dir={out}", "--seed=0")
-    assert code == 1 and "disk is full" in err and "Traceback" not in err
+    # (a "--- Logging error ---" may show: LeRobot's log handler kept an earlier test's stderr)
+    assert code == 1 and "srpo-train: error: the disk is full" in err and "OSError:" not in err
     assert f"delete {out} and run the same command again" in err
     assert not any(p.name.startswith(".") for p in (out / "checkpoints").iterdir())  # no torn files
 
@@ -348,7 +351,9 @@ def test_progress_file_of_another_recording_with_the_same_layout_is_refused(
         episodes["stats/action/mean"] = [np.asarray(m) + 1.0 for m in episodes["stats/action/mean"]]
         episodes.to_parquet(path)
     meta = EpisodeReader(DatasetConfig(root=other)).meta
-    with pytest.raises(ProgressFileError, match=r"scored on another dataset .*fingerprint") as error:
+    with pytest.raises(
+        ProgressFileError, match=r"scored on another dataset .*fingerprint"
+    ) as error:
         load_progress(other / PROGRESS_FILENAME, meta)
     assert str(other) in str(error.value) and "srpo-score" in str(error.value)
     load_progress(scored / PROGRESS_FILENAME, EpisodeReader(DatasetConfig(root=scored)).meta)

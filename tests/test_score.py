@@ -165,7 +165,9 @@ def test_missing_video_names_the_episode(root, tmp_path):
         score_dataset(_config(broken, tmp_path / "out"))
 
 
-def test_nan_episodes_are_reported_not_scored(root, tmp_path, monkeypatch):
+def test_nan_episodes_are_refused_with_the_episode_named(root, tmp_path, monkeypatch):
+    """One rule for episodes that cannot be scored (also a truncated video, test_faults): refuse,
+    naming each and the fix, rather than write a file that fits no dataset."""
     original = score.prefix_embeddings
 
     def nan_for_episode_two(encoder, frames, cfg):
@@ -174,11 +176,9 @@ def test_nan_episodes_are_reported_not_scored(root, tmp_path, monkeypatch):
 
     len_two = len(pd.read_parquet(root / "data").query("episode_index == 2"))
     monkeypatch.setattr(score, "prefix_embeddings", nan_for_episode_two)
-    result = score_dataset(_config(root, tmp_path))
-    skipped = {s["episode_index"] for s in result.summary["skipped_episodes"]}
-    assert 2 in skipped and "non-finite" in result.summary["skipped_episodes"][0]["problem"]
-    assert 2 not in {e["episode_index"] for e in result.episodes}
-    assert np.isfinite(result.table["progress"]).all()
+    with pytest.raises(DatasetError, match="episode 2: non-finite embedding") as error:
+        score_dataset(_config(root, tmp_path))
+    assert "delete_episodes" in str(error.value)
 
 
 def test_task_without_success_leaves_failures_unshaped(root, tmp_path, caplog):

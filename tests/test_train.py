@@ -28,7 +28,7 @@ from lerobot.processor import PolicyProcessorPipeline
 from safetensors.torch import load_file
 
 from srpo_lerobot.datasets.frames import FramesInMemory, use_policy_frames_reader
-from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, ProgressFileError
+from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME
 from srpo_lerobot.scripts import train as train_script
 from srpo_lerobot.training import trainer as train_module
 from srpo_lerobot.training.per_sample_loss import PER_SAMPLE_LOSSES
@@ -153,6 +153,14 @@ def run_train(monkeypatch, *args: str) -> None:
     train_script.main()
 
 
+def train_error(monkeypatch, *args: str) -> str:
+    """The one-line error srpo-train exits with."""
+    with pytest.raises(SystemExit) as exit_info:
+        run_train(monkeypatch, *args)
+    assert exit_info.value.code != 0
+    return str(exit_info.value)
+
+
 def checkpoint_weights(out: Path, step: str = "last") -> dict[str, torch.Tensor]:
     return load_file(out / "checkpoints" / step / "pretrained_model" / "model.safetensors")
 
@@ -247,8 +255,8 @@ def test_nan_loss_stops_and_keeps_last_good_checkpoint(dataset_root, tmp_path, m
     monkeypatch.setitem(PER_SAMPLE_LOSSES, "act", loss_that_turns_nan)
     out = tmp_path / "run"
     args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--steps=10", "--save_freq=3"]
-    with pytest.raises(train_module.NonFiniteLossError, match="step 5"):
-        run_train(monkeypatch, *args, f"--output_dir={out}", "--seed=1")
+    message = train_error(monkeypatch, *args, f"--output_dir={out}", "--seed=1")
+    assert message.startswith("srpo-train: error: non-finite loss") and "step 5" in message
     last = (out / "checkpoints" / "last").resolve()
     assert last.name == "000004"  # the 4 finite updates are kept
     assert all(torch.isfinite(w).all() for w in checkpoint_weights(out).values())
@@ -279,26 +287,25 @@ def test_bad_progress_file_says_to_run_srpo_score(
     shutil.copytree(dataset_root, root)
     setup(root)
     args = [f"--dataset.root={root}", *TINY_ACT, "--steps=1", f"--output_dir={tmp_path / 'o'}"]
-    with pytest.raises(ProgressFileError, match=message):
-        run_train(monkeypatch, *args)
+    assert message in train_error(monkeypatch, *args)
 
 
 def test_missing_dataset_is_a_clear_error(tmp_path, monkeypatch):
     args = [f"--dataset.root={tmp_path / 'nowhere'}", *TINY_ACT, f"--output_dir={tmp_path}/o"]
-    with pytest.raises(FileNotFoundError, match="No LeRobotDataset at"):
-        run_train(monkeypatch, *args)
+    assert "No LeRobotDataset at" in train_error(monkeypatch, *args)
 
 
 def test_lerobot_options_srpo_train_does_not_implement_are_refused(tmp_path, monkeypatch):
     args = [f"--dataset.root={tmp_path}", *TINY_ACT, "--sample_weighting.type=rabc"]
-    with pytest.raises(ValueError, match=r"--sample_weighting \(use --weighting\)"):
-        run_train(monkeypatch, *args, f"--output_dir={tmp_path}/o")
+    message = train_error(monkeypatch, *args, f"--output_dir={tmp_path}/o")
+    assert "--sample_weighting (use --weighting)" in message
 
 
 def test_unknown_policy_lists_known_ones(dataset_root, tmp_path, monkeypatch):
     args = [f"--dataset.root={dataset_root}", "--policy.type=vqbet", "--policy.device=cpu"]
-    with pytest.raises(ValueError, match="known policies: act, diffusion"):
-        run_train(monkeypatch, *args, f"--output_dir={tmp_path}/o")
+    assert "known policies: act, diffusion" in train_error(
+        monkeypatch, *args, f"--output_dir={tmp_path}/o"
+    )
 
 
 @pytest.mark.parametrize(
@@ -413,8 +420,7 @@ def test_weighted_frame_sampler_follows_the_weights_and_its_state() -> None:
 def test_weighted_sampling_with_per_batch_weights_is_refused(dataset_root, tmp_path, monkeypatch):
     args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--weighting=rabc",
             "--weighted_sampling=true", "--steps=2", f"--output_dir={tmp_path / 'r'}", "--seed=1"]  # fmt: skip
-    with pytest.raises(ValueError, match="--weighted_sampling=false"):
-        run_train(monkeypatch, *args)
+    assert "--weighted_sampling=false" in train_error(monkeypatch, *args)
 
 
 @pytest.mark.parametrize("episodes", [None, [1, 3]])

@@ -86,9 +86,15 @@ def recording_fingerprint(meta: LeRobotDatasetMetadata) -> str:
     """`dataset_fingerprint` (info.json and the episode table: the layout) plus the per-episode
     means LeRobot stores (the content): two recordings with the same layout differ here."""
     digest = hashlib.sha256(dataset_fingerprint(meta).encode())
-    for name in sorted(meta.episodes.column_names):
-        if name.startswith("stats/") and name.endswith("/mean"):
-            digest.update(np.asarray(meta.episodes[name], dtype=np.float64).tobytes())
+    for path in sorted(Path(meta.root).glob("meta/episodes/*/*.parquet")):  # LeRobot drops stats
+        names = pq.read_schema(path).names
+        means = [
+            "episode_index",
+            *sorted(n for n in names if n.startswith("stats/") and n.endswith("/mean")),
+        ]
+        table = pd.read_parquet(path, columns=means).sort_values("episode_index")
+        for name in means:
+            digest.update(np.asarray(table[name].tolist(), dtype=np.float64).tobytes())
     return f"{dataset_fingerprint(meta)}-{digest.hexdigest()[:8]}"
 
 
