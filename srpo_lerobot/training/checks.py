@@ -29,11 +29,11 @@ def resume_hint(output_dir: Path, what: str) -> str:
     last = Path(output_dir) / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK
     if last.is_dir():
         return (
-            f"{what}; {last.resolve().name} is its last checkpoint: free what is needed and "
-            f"resume with `srpo-train --resume=true --output_dir={output_dir}`"
+            f"{what}; its last checkpoint is {last.resolve().name}: resume with "
+            f"`srpo-train --resume=true --output_dir={output_dir}`"
         )
     return (
-        f"{what} before its first checkpoint (see --save_freq); nothing to resume: delete "
+        f"{what}; no checkpoint was saved yet (see --save_freq), so nothing to resume: delete "
         f"{output_dir} and run the same command again"
     )
 

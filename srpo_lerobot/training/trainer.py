@@ -235,7 +235,9 @@ def train(cfg: SRPOTrainConfig) -> Path:
     except OSError as error:
         if error.errno != errno.ENOSPC:
             raise
-        raise DiskFullError(resume_hint(cfg.output_dir, f"the disk is full ({error})")) from None
+        raise DiskFullError(
+            resume_hint(cfg.output_dir, f"the disk is full ({error}); free some space")
+        ) from None
 
 
 def _train(cfg: SRPOTrainConfig) -> Path:
