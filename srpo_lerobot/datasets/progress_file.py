@@ -94,8 +94,15 @@ def recording_fingerprint(meta: LeRobotDatasetMetadata) -> str:
         ]
         table = pd.read_parquet(path, columns=means).sort_values("episode_index")
         for name in means:
-            digest.update(np.asarray(table[name].tolist(), dtype=np.float64).tobytes())
+            digest.update(np.concatenate([_flat(value) for value in table[name]]).tobytes())
     return f"{dataset_fingerprint(meta)}-{digest.hexdigest()[:8]}"
+
+
+def _flat(value) -> np.ndarray:
+    """A stats cell (a number, or nested object arrays as parquet returns image means) as float64."""
+    if isinstance(value, np.ndarray) and value.dtype == object:
+        return np.concatenate([_flat(v) for v in value]) if len(value) else np.zeros(0)
+    return np.asarray(value, dtype=np.float64).ravel()
 
 
 def check_fingerprint(path: Path, meta: LeRobotDatasetMetadata, hint: str) -> None:
