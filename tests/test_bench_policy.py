@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from srpo_lerobot.benchmarks import policy as bench_policy
-from srpo_lerobot.eval.evaluate import wilson_interval
+from srpo_lerobot.eval.statistics import wilson_interval
 
 
 def _run(monkeypatch: pytest.MonkeyPatch, work: Path, output: Path, *score_flags: str) -> dict:

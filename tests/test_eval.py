@@ -20,7 +20,8 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from sim_xarm7.env import XArm7Env
 from sim_xarm7.recording import dataset_features
 from sim_xarm7.tasks import ENV_STATE_DIM
-from srpo_lerobot.eval.evaluate import PolicyPathConfig, SRPOEvalConfig, evaluate, wilson_interval
+from srpo_lerobot.eval.evaluate import PolicyPathConfig, SRPOEvalConfig, evaluate
+from srpo_lerobot.eval.statistics import wilson_interval
 from srpo_lerobot.scripts import eval as eval_script
 
 TASK = "put_apple"

@@ -17,7 +17,8 @@ from test_eval import STATE_INPUTS, save_tiny_act
 from srpo_lerobot.datasets.episodes import DatasetConfig
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME
 from srpo_lerobot.datasets.recording import RecordConfig, RecordDatasetConfig, record
-from srpo_lerobot.eval.evaluate import PolicyPathConfig, SRPOEvalConfig, evaluate, wilson_interval
+from srpo_lerobot.eval.evaluate import PolicyPathConfig, SRPOEvalConfig, evaluate
+from srpo_lerobot.eval.statistics import wilson_interval
 from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
 from srpo_lerobot.rewards.srpo.scoring import (
     SUMMARY_FILE,

@@ -29,7 +29,8 @@ from lerobot.datasets import LeRobotDatasetMetadata
 from sim_xarm7.tasks import TASKS
 from srpo_lerobot.datasets.episodes import dataset_fingerprint, read_frame_columns
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, load_progress
-from srpo_lerobot.eval.evaluate import EVAL_INFO_FILENAME, wilson_interval
+from srpo_lerobot.eval.evaluate import EVAL_INFO_FILENAME
+from srpo_lerobot.eval.statistics import wilson_interval
 from srpo_lerobot.scripts.bench import run_cli
 from srpo_lerobot.training.weighting import AWR_WEIGHTINGS, AWRConfig, awr_frame_weights
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically

@@ -4,58 +4,54 @@
         --task=put_apple --num_episodes=50 --seed=0 --output_dir=EVAL
 
 Episode i starts from env seed `seed + i`, lerobot-eval's numbering, so both tools roll out the
-same episodes; every episode also reseeds torch, so a result depends on (seed, i) alone, never on
-which worker ran it. The policy is loaded as lerobot-eval loads it (config, weights, its own
-pre/post processors, `preprocess_observation` plus the task string), so any LeRobot policy runs.
-Writes EVAL/eval_info.json (per-episode rows + aggregates) and EVAL/videos/episode_XXXX.mp4;
-`--record_root=DIR` also records every rollout into a new LeRobotDataset with srpo-record's
-features and labels (expert_mode "policy"), ready for srpo-score / srpo-retrain.
+same episodes. The policy is loaded as lerobot-eval loads it (config, weights, its own pre/post
+processors, `preprocess_observation` plus the task string), so any LeRobot policy runs; it decides
+in this process for `batch_size` envs at a time, while `num_workers` processes simulate (the one
+runner of eval.runner, shared with srpo-online). With batch_size 1 every episode reseeds torch, so
+a result depends on (seed, i) alone, never on the number of workers.
+Writes EVAL/eval_info.json (per-episode rows and aggregates, in the project's layout and in
+lerobot-eval's) and EVAL/videos/<task>_0/eval_episode_<i>.mp4; `--record_root=DIR` also records
+every rollout into a new LeRobotDataset with srpo-record's features and labels (expert_mode
+"policy"), ready for srpo-score / srpo-retrain.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import multiprocessing
-import signal
+import math
 import time
-from collections import deque
-from collections.abc import Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
-import torch
 from lerobot.configs import PreTrainedConfig, parser
-from lerobot.envs import make_env_pre_post_processors, preprocess_observation
 from lerobot.envs.utils import env_to_policy_features
-from lerobot.policies import PreTrainedPolicy, make_policy, make_pre_post_processors
 from lerobot.utils.constants import (
     ACTION,
     CHECKPOINTS_DIR,
     LAST_CHECKPOINT_LINK,
     PRETRAINED_MODEL_DIR,
 )
-from lerobot.utils.io_utils import write_video
-from lerobot.utils.random_utils import set_seed
-from scipy.stats import binomtest
 from tqdm import tqdm
 
-from sim_xarm7.lerobot_env import SimXArm7EnvConfig, make_task_env
+from sim_xarm7.lerobot_env import SimXArm7EnvConfig
 from sim_xarm7.model import CAMERAS
-from sim_xarm7.recording import CAMERA_KEYS, FRAME_FEATURES, dataset_features
+from sim_xarm7.recording import dataset_features
 from sim_xarm7.tasks import ENV_STATE_DIM, TASKS
 from srpo_lerobot.datasets.checkpointed_dataset import CheckpointedDataset
 from srpo_lerobot.datasets.recording import ROBOT_TYPE
-from srpo_lerobot.utils.atomic_files import atomic_path, write_json_atomically
+from srpo_lerobot.eval.policy_decider import make_policy_deciders
+from srpo_lerobot.eval.runner import Episode, EpisodeSpec, run_episodes
+from srpo_lerobot.eval.sim_pool import SimPool
+from srpo_lerobot.eval.statistics import aggregate, lerobot_aggregates
+from srpo_lerobot.eval.videos import video_path, write_video_atomically
+from srpo_lerobot.utils.atomic_files import write_json_atomically
 
 logger = logging.getLogger(__name__)
 
 EVAL_INFO_FILENAME = "eval_info.json"
-VIDEOS_DIR = "videos"
 RECORDED_MODE = "policy"  # expert_mode label of recorded rollouts
 RECORD_COMMIT_EVERY = 10  # episodes between commits of --record_root
 DEFAULT_IMAGE_SIZE = 96  # camera size when the policy reads no images (videos only)
@@ -84,8 +80,12 @@ class SRPOEvalConfig:
     seed: int = 0
     # Where eval_info.json and videos/ go (created if missing; eval_info.json is replaced).
     output_dir: Path | None = None
-    # Rollout processes, each loading the policy once (0 = roll out in this process).
+    # Simulation processes (0 = simulate in this process); the policy runs in this process.
     num_workers: int = 2
+    # Envs stepped together through one batched select_action (lerobot-eval's --eval.batch_size).
+    # 1 keeps every episode independent of the others; more is faster for a large policy, and
+    # gives the same results for a deterministic one (ACT).
+    batch_size: int = 1
     # Episodes 0..num_videos-1 are saved as mp4 (front | wrist camera side by side).
     num_videos: int = 2
     # Step limit per episode; None keeps the task's own limit (its TimeLimit).
@@ -111,9 +111,8 @@ class EpisodeResult:
     final_stage: str
     task_description: str
     video: str | None
-
-
-Frames = dict[str, np.ndarray]  # dataset feature name -> (T, ...) array, as srpo-record writes
+    sum_reward: float  # the env's reward (1 on success) summed and maxed, as lerobot-eval reports
+    max_reward: float
 
 
 def checkpoint_path(path: Path | None) -> Path:
@@ -189,8 +188,7 @@ def check_features(policy_cfg: PreTrainedConfig, env_cfg: SimXArm7EnvConfig) -> 
 def load_policy_config(cfg: SRPOEvalConfig) -> PreTrainedConfig:
     """The checkpoint's policy config on the requested device, checked against the env."""
     path = checkpoint_path(cfg.policy.path)
-    # The project's own policies (srpo_lerobot.policies.*) register with LeRobot on import; worker
-    # processes import them when they unpickle the config.
+    # The project's own policies (srpo_lerobot.policies.*) register with LeRobot on import.
     parser.load_plugin("srpo_lerobot.policies")
     policy_cfg = PreTrainedConfig.from_pretrained(path)
     policy_cfg.pretrained_path = path
@@ -199,191 +197,54 @@ def load_policy_config(cfg: SRPOEvalConfig) -> PreTrainedConfig:
     return policy_cfg
 
 
-class EpisodeRunner:
-    """Loads the policy once and rolls out episodes by index; one per worker process."""
-
-    def __init__(self, cfg: SRPOEvalConfig, policy_cfg: PreTrainedConfig, output_dir: Path):
-        self.cfg = cfg
-        self.output_dir = output_dir
-        self.env_cfg = make_env_config(cfg, policy_cfg)
-        self.policy: PreTrainedPolicy = make_policy(policy_cfg, env_cfg=self.env_cfg)
-        self.policy.eval()
-        self.preprocessor, self.postprocessor = make_pre_post_processors(
-            policy_cfg,
-            pretrained_path=str(policy_cfg.pretrained_path),
-            preprocessor_overrides={"device_processor": {"device": policy_cfg.device}},
+def episode_specs(cfg: SRPOEvalConfig, policy_cfg: PreTrainedConfig) -> list[EpisodeSpec]:
+    """Episode i from env seed `seed + i`, filmed if i < num_videos; cameras only where needed."""
+    record = cfg.record_root is not None
+    return [
+        EpisodeSpec(
+            task=cfg.task,
+            seed=cfg.seed + i,
+            render=bool(policy_cfg.image_features) or record,
+            video=i < cfg.num_videos,
+            record=record,
         )
-        self.env_preprocessor, self.env_postprocessor = make_env_pre_post_processors(
-            self.env_cfg, policy_cfg
-        )
-        self.needs_cameras = bool(policy_cfg.image_features)
-        self._envs: dict[bool, gym.Env] = {}
-
-    def env(self, render: bool) -> gym.Env:
-        """The task env, with cameras if `render`; built once each (scene + renderer are slow)."""
-        if render not in self._envs:
-            kwargs = dict(self.env_cfg.gym_kwargs)
-            if not render:
-                kwargs["render_mode"] = None
-            self._envs[render] = make_task_env(self.cfg.task, **kwargs)
-        return self._envs[render]
-
-    def select_action(self, observation: dict[str, Any], task_description: str) -> np.ndarray:
-        """lerobot-eval's observation -> action path for one env."""
-        batch = preprocess_observation(observation)
-        batch["task"] = [task_description]
-        batch = self.preprocessor(self.env_preprocessor(batch))
-        with torch.inference_mode():
-            action = self.policy.select_action(batch)
-        action = self.env_postprocessor({ACTION: self.postprocessor(action)})[ACTION]
-        return action.to("cpu").numpy()[0]
-
-    def run(self, episode_index: int) -> tuple[EpisodeResult, Frames | None]:
-        """Roll out episode `episode_index`; its dataset frames too when recording."""
-        seed = self.cfg.seed + episode_index
-        record_video = episode_index < self.cfg.num_videos
-        record = self.cfg.record_root is not None
-        env = self.env(render=self.needs_cameras or record_video or record)
-        set_seed(seed)
-        self.policy.reset()
-        obs, info = env.reset(seed=seed)
-        description = env.unwrapped.task_description
-        video_frames = [side_by_side(obs)] if record_video else []
-        columns: dict[str, list] = {key: [] for key in FRAME_FEATURES}
-        progress = [info["progress"]]
-        done = False
-        while not done:
-            action = self.select_action(obs, description)
-            next_obs, _, terminated, truncated, info = env.step(action)
-            if record:
-                append_frame(columns, obs, action, info, progress[-1])
-            obs = next_obs
-            progress.append(info["progress"])
-            if record_video:
-                video_frames.append(side_by_side(obs))
-            done = terminated or truncated
-        video = None
-        if record_video:
-            video = Path(VIDEOS_DIR) / f"episode_{episode_index:04d}.mp4"
-            write_video_atomically(self.output_dir / video, video_frames, self.cfg.fps)
-        frames = None
-        if record:
-            frames = {key: np.asarray(values) for key, values in columns.items()}
-            frames["sim.progress"] = frames["sim.progress"].astype(np.float32)
-        length = len(progress) - 1
-        result = EpisodeResult(
-            episode_index=episode_index,
-            seed=seed,
-            success=bool(info["is_success"]),
-            length=length,
-            final_progress=float(progress[-1]),
-            max_progress=float(max(progress)),
-            final_stage=str(info["stage"]),
-            task_description=description,
-            video=None if video is None else str(video),
-        )
-        return result, frames
-
-    def close(self) -> None:
-        for env in self._envs.values():
-            env.close()
-        self._envs.clear()
+        for i in range(cfg.num_episodes)
+    ]
 
 
-def append_frame(
-    columns: dict[str, list], obs: dict[str, Any], action: np.ndarray, info: dict, progress: float
-) -> None:
-    """Frame t as srpo-record stores it: observation t, the action taken from it, the detector
-    after that action, and the ground-truth progress of observation t."""
-    for camera, key in CAMERA_KEYS.items():
-        columns[key].append(obs["pixels"][camera])
-    columns["observation.state"].append(obs["agent_pos"])
-    columns["observation.environment_state"].append(obs["environment_state"])
-    columns["action"].append(np.asarray(action, dtype=np.float32))
-    columns["next.success"].append([bool(info["is_success"])])
-    columns["sim.progress"].append([progress])
+def num_groups(cfg: SRPOEvalConfig) -> int:
+    """Lockstep groups of `batch_size` envs run at once: enough to keep every worker busy."""
+    wanted = math.ceil(max(1, cfg.num_workers) / cfg.batch_size)
+    return min(wanted, math.ceil(cfg.num_episodes / cfg.batch_size))
 
 
-def side_by_side(obs: dict[str, Any]) -> np.ndarray:
-    return np.concatenate([obs["pixels"][camera] for camera in CAMERAS], axis=1)
-
-
-def write_video_atomically(path: Path, frames: list[np.ndarray], fps: int) -> None:
-    with atomic_path(path) as tmp:  # PyAV picks the format by the temp name's suffix
-        write_video(tmp, frames, fps)
-
-
-_worker_runner: EpisodeRunner | None = None
-
-
-def _init_worker(cfg: SRPOEvalConfig, policy_cfg: PreTrainedConfig, output_dir: Path) -> None:
-    # Ctrl-C goes to the whole process group; the main process alone decides how to stop.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    torch.set_num_threads(1)
-    global _worker_runner
-    _worker_runner = EpisodeRunner(cfg, policy_cfg, output_dir)
-
-
-def _run_in_worker(episode_index: int) -> tuple[EpisodeResult, Frames | None]:
-    return _worker_runner.run(episode_index)
-
-
-def run_episodes(
-    cfg: SRPOEvalConfig, policy_cfg: PreTrainedConfig, output_dir: Path
-) -> Iterator[tuple[EpisodeResult, Frames | None]]:
-    """Episodes 0..num_episodes-1 on `cfg.num_workers` processes, yielded in index order."""
-    if cfg.num_workers == 0:
-        runner = EpisodeRunner(cfg, policy_cfg, output_dir)
-        try:
-            yield from (runner.run(i) for i in range(cfg.num_episodes))
-        finally:
-            runner.close()
-        return
-    # Workers fork from a clean server that imported this module once (not from this process,
-    # whose torch threads or EGL context must not be inherited), then load the policy.
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload([__name__])
-    pool = ProcessPoolExecutor(
-        min(cfg.num_workers, cfg.num_episodes),
-        mp_context=context,
-        initializer=_init_worker,
-        initargs=(cfg, policy_cfg, output_dir),
+def episode_result(episode: Episode, video: Path | None) -> EpisodeResult:
+    return EpisodeResult(
+        episode_index=episode.index,
+        seed=episode.spec.seed,
+        success=episode.success,
+        length=episode.length,
+        final_progress=episode.progresses[-1],
+        max_progress=max(episode.progresses),
+        final_stage=episode.stage,
+        task_description=episode.task_description,
+        video=None if video is None else str(video),
+        sum_reward=float(sum(episode.rewards)),
+        max_reward=float(max(episode.rewards, default=0.0)),
     )
-    in_flight: deque[Future[tuple[EpisodeResult, Frames | None]]] = deque()
-    try:
-        for i in range(cfg.num_episodes):
-            in_flight.append(pool.submit(_run_in_worker, i))
-            if len(in_flight) >= 2 * cfg.num_workers:
-                yield in_flight.popleft().result()
-        while in_flight:
-            yield in_flight.popleft().result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def wilson_interval(successes: int, trials: int) -> tuple[float, float]:
-    """95 % Wilson score interval of a success rate (sound at 0 % and 100 %, unlike Wald)."""
-    interval = binomtest(successes, trials).proportion_ci(confidence_level=0.95, method="wilson")
-    return float(interval.low), float(interval.high)
-
-
-def aggregate(episodes: list[EpisodeResult]) -> dict[str, Any]:
-    successes = sum(e.success for e in episodes)
-    return {
-        "num_episodes": len(episodes),
-        "successes": successes,
-        "success_rate": successes / len(episodes),
-        "success_rate_ci95": wilson_interval(successes, len(episodes)),
-        "mean_final_progress": float(np.mean([e.final_progress for e in episodes])),
-        "mean_max_progress": float(np.mean([e.max_progress for e in episodes])),
-        "mean_length": float(np.mean([e.length for e in episodes])),
-    }
 
 
 def validate(cfg: SRPOEvalConfig) -> None:
     if cfg.output_dir is None:
         raise ValueError("--output_dir is required (the folder for eval_info.json and videos)")
-    for name, low in (("num_episodes", 1), ("num_workers", 0), ("num_videos", 0), ("fps", 1)):
+    lows = (
+        ("num_episodes", 1),
+        ("num_workers", 0),
+        ("batch_size", 1),
+        ("num_videos", 0),
+        ("fps", 1),
+    )
+    for name, low in lows:
         if getattr(cfg, name) < low:
             raise ValueError(f"--{name} must be >= {low}, got {getattr(cfg, name)}")
     if cfg.episode_length is not None and cfg.episode_length < 1:
@@ -424,35 +285,58 @@ def evaluate(cfg: SRPOEvalConfig) -> dict[str, Any]:
     policy_cfg = load_policy_config(cfg)
     output_dir = Path(cfg.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
+    env_cfg = make_env_config(cfg, policy_cfg)
     start = time.perf_counter()
     episodes: list[EpisodeResult] = []
-    recording = open_recording(cfg, policy_cfg)
+    # Workers start first, before this process renders or runs torch.
+    sim = SimPool(
+        cfg.num_workers,
+        env_cfg.image_size,
+        cfg.episode_length,
+        CAMERAS,
+        fps=cfg.fps,
+        swap_targets=cfg.swap_targets,
+    )
+    recording = None
     progress = tqdm(total=cfg.num_episodes, unit="ep", desc="srpo-eval", dynamic_ncols=True)
     try:
-        for episode, frames in run_episodes(cfg, policy_cfg, output_dir):
-            episodes.append(episode)
+        deciders = make_policy_deciders(policy_cfg, env_cfg, num_groups(cfg))
+        recording = open_recording(cfg, policy_cfg)
+        specs = episode_specs(cfg, policy_cfg)
+        for episode in run_episodes(specs, sim, deciders, cfg.batch_size):
+            video = None
+            if episode.spec.video:
+                video = video_path(cfg.task, episode.index)
+                write_video_atomically(output_dir / video, episode.video, cfg.fps)
+            result = episode_result(episode, video)
+            episodes.append(result)
             if recording is not None:
                 labels = {
-                    "success": episode.success,
+                    "success": result.success,
                     "expert_mode": RECORDED_MODE,
                     "task_name": cfg.task,
                 }
-                recording.add_episode(frames, task=episode.task_description, labels=labels)
+                recording.add_episode(
+                    episode.dataset_frames(), task=result.task_description, labels=labels
+                )
                 if recording.num_episodes - recording.committed_episodes >= RECORD_COMMIT_EVERY:
                     recording.commit()
             progress.set_postfix(success=f"{np.mean([e.success for e in episodes]):.0%}")
             progress.update()
     finally:
         progress.close()
+        sim.close()
         if recording is not None:
             recording.commit(reopen=False)  # an interrupted run keeps every saved rollout
     wall = time.perf_counter() - start
+    videos = [str(output_dir / e.video) for e in episodes if e.video is not None]
     info = {
         "policy": {"path": str(policy_cfg.pretrained_path), "type": policy_cfg.type},
         "task": cfg.task,
         "config": json.loads(json.dumps(asdict(cfg), default=str)),
         "aggregated": {**aggregate(episodes), "eval_s": wall, "eval_ep_s": wall / len(episodes)},
         "per_episode": [asdict(e) for e in episodes],
+        **lerobot_aggregates(cfg.task, episodes, videos, wall),
     }
     write_json_atomically(output_dir / EVAL_INFO_FILENAME, info)
     return info

@@ -2,19 +2,22 @@
 
 The policy stays in the main process and decides for all rollouts in one batched forward pass;
 workers only step MuJoCo and render. Each worker is a fresh interpreter running this module
-(`python -m srpo_lerobot.eval.sim_pool FD ...`), talking over a socket pair: it imports only the sim
-(seconds, where a spawned copy of the CLI would import LeRobot), and shares no EGL or thread
-state with the main process (a fork after rendering can hang).
+(`python -m srpo_lerobot.eval.sim_pool FD PARENT_PID SETTINGS`), talking over a socket pair: it
+imports only the sim (seconds, where a spawned copy of the CLI would import LeRobot), shares no EGL
+or thread state with the main process (a fork after rendering can hang), and dies with its parent
+(srpo_lerobot.utils.processes), so a `kill -9` of the command leaves no worker behind.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import signal
 import socket
 import subprocess
 import sys
 import traceback
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -24,55 +27,97 @@ import numpy as np
 from sim_xarm7.tasks import TASKS
 
 
+@dataclass(frozen=True)
+class SimSettings:
+    """How every env of the pool is built (the task and seed come with each reset)."""
+
+    image_size: int
+    max_episode_steps: int | None = None  # None keeps the task's own limit
+    fps: int | None = None  # None keeps the env's default
+    swap_targets: bool = False
+    video_cameras: tuple[str, ...] = ("front",)  # side by side in each video frame
+
+    def env_kwargs(self, render: bool) -> dict[str, Any]:
+        kwargs: dict[str, Any] = {"image_size": self.image_size}
+        if self.max_episode_steps is not None:
+            kwargs["max_episode_steps"] = self.max_episode_steps
+        if self.fps is not None:
+            kwargs["fps"] = self.fps
+        if self.swap_targets:
+            kwargs["swap_targets"] = True
+        if not render:
+            kwargs["render_mode"] = None
+        return kwargs
+
+
+def video_frame(observation: dict[str, Any], cameras: tuple[str, ...]) -> np.ndarray:
+    """The cameras of one observation side by side (one camera: its image)."""
+    return np.concatenate([observation["pixels"][camera] for camera in cameras], axis=1)
+
+
+@dataclass
+class ResetResult:
+    observation: dict[str, Any]
+    task_description: str
+    progress: float  # ground-truth progress of the first observation
+
+
 @dataclass
 class ChunkResult:
     """What happened while a slot executed (up to) one action chunk."""
 
     observation: dict[str, Any]
-    frames: list[np.ndarray]  # the video camera after each executed action
+    frames: list[np.ndarray]  # the video cameras after each executed action (if asked at reset)
     executed: int
     done: bool
     success: bool
     progress: float
+    progresses: list[float]  # after each executed action
+    rewards: list[float]  # the env's reward for each executed action
+    stage: str
 
 
 class SimSlots:
     """Envs by slot id; a slot is one rollout, its env is reused by later rollouts of that task."""
 
-    def __init__(self, image_size: int, max_episode_steps: int | None, video_camera: str):
-        self.image_size = image_size
-        self.max_episode_steps = max_episode_steps
-        self.video_camera = video_camera
-        self._envs: dict[tuple[int, str], gym.Env] = {}
-        self._current: dict[int, gym.Env] = {}
+    def __init__(self, settings: SimSettings):
+        self.settings = settings
+        self._envs: dict[tuple[int, str, bool], gym.Env] = {}
+        self._current: dict[int, tuple[gym.Env, bool]] = {}
 
-    def reset(self, slot: int, task: str, seed: int) -> tuple[dict[str, Any], str]:
-        key = (slot, task)
+    def reset(self, slot: int, task: str, seed: int, render: bool, video: bool) -> ResetResult:
+        """Start a rollout in `slot`; `render` turns the cameras on, `video` keeps their frames."""
+        key = (slot, task, render or video)
         if key not in self._envs:
-            kwargs: dict[str, Any] = {"image_size": self.image_size}
-            if self.max_episode_steps is not None:
-                kwargs["max_episode_steps"] = self.max_episode_steps
+            kwargs = self.settings.env_kwargs(render=key[2])
             self._envs[key] = gym.make(TASKS[task].gym_id(), **kwargs)
-        env = self._current[slot] = self._envs[key]
-        observation, _ = env.reset(seed=seed)
-        return observation, env.unwrapped.task_description
+        env = self._envs[key]
+        self._current[slot] = (env, video)
+        observation, info = env.reset(seed=seed)
+        return ResetResult(observation, env.unwrapped.task_description, float(info["progress"]))
 
     def step(self, slot: int, actions: np.ndarray) -> ChunkResult:
-        env = self._current[slot]
-        frames, done, info = [], False, {}
+        env, video = self._current[slot]
+        frames, progresses, rewards, done, info = [], [], [], False, {}
         for action in actions:
-            observation, _, terminated, truncated, info = env.step(action)
-            frames.append(observation["pixels"][self.video_camera])
+            observation, reward, terminated, truncated, info = env.step(action)
+            if video:
+                frames.append(video_frame(observation, self.settings.video_cameras))
+            progresses.append(float(info["progress"]))
+            rewards.append(float(reward))
             if terminated or truncated:
                 done = True
                 break
         return ChunkResult(
             observation=observation,
             frames=frames,
-            executed=len(frames),
+            executed=len(progresses),
             done=done,
             success=bool(info["is_success"]),
-            progress=float(info["progress"]),
+            progress=progresses[-1],
+            progresses=progresses,
+            rewards=rewards,
+            stage=str(info["stage"]),
         )
 
     def close(self) -> None:
@@ -81,9 +126,9 @@ class SimSlots:
         self._envs.clear()
 
 
-def _serve(connection, image_size: int, max_episode_steps: int | None, video_camera: str) -> None:
+def _serve(connection: Connection, settings: SimSettings) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the main process decides how to stop
-    slots = SimSlots(image_size, max_episode_steps, video_camera)
+    slots = SimSlots(settings)
     try:
         while True:
             try:
@@ -107,29 +152,30 @@ def _serve(connection, image_size: int, max_episode_steps: int | None, video_cam
 
 class SimPool:
     """`num_workers` simulation processes (0 = simulate in this process); slot i lives on worker
-    i % num_workers. Calls fan out to all workers at once and return results in slot order."""
+    i % num_workers. Calls fan out to all workers at once and return results in slot order.
+
+    Create it from the main thread: its workers die with the thread that started them."""
 
     def __init__(
         self,
         num_workers: int,
         image_size: int,
         max_episode_steps: int | None = None,
-        video_camera: str = "front",
+        video_cameras: str | tuple[str, ...] = "front",
+        fps: int | None = None,
+        swap_targets: bool = False,
     ):
+        if isinstance(video_cameras, str):
+            video_cameras = (video_cameras,)
+        settings = SimSettings(image_size, max_episode_steps, fps, swap_targets, video_cameras)
+        self.settings = settings
         self.num_workers = num_workers
-        self._local = (
-            SimSlots(image_size, max_episode_steps, video_camera) if num_workers == 0 else None
-        )
+        self._local = SimSlots(settings) if num_workers == 0 else None
         self._connections: list[Connection] = []
         self._processes: list[subprocess.Popen] = []
         for _ in range(num_workers):
             ours, theirs = socket.socketpair()
-            argv = [
-                str(theirs.fileno()),
-                str(image_size),
-                str(max_episode_steps or 0),
-                video_camera,
-            ]
+            argv = [str(theirs.fileno()), str(os.getpid()), json.dumps(asdict(settings))]
             self._processes.append(
                 subprocess.Popen(
                     [sys.executable, "-m", "srpo_lerobot.eval.sim_pool", *argv],
@@ -138,6 +184,10 @@ class SimPool:
             )
             theirs.close()
             self._connections.append(Connection(ours.detach()))
+
+    @property
+    def pids(self) -> list[int]:
+        return [process.pid for process in self._processes]
 
     def _fan_out(self, command: str, items: list[tuple]) -> list:
         if self._local is not None:
@@ -167,8 +217,8 @@ class SimPool:
                 results[position] = result
         return results
 
-    def reset(self, items: list[tuple[int, str, int]]) -> list[tuple[dict, str]]:
-        """(slot, task, env seed) -> (first observation, task description), per item."""
+    def reset(self, items: list[tuple[int, str, int, bool, bool]]) -> list[ResetResult]:
+        """(slot, task, env seed, render, video) -> the first observation, per item."""
         return self._fan_out("reset", items)
 
     def step(self, items: list[tuple[int, np.ndarray]]) -> list[ChunkResult]:
@@ -194,8 +244,14 @@ class SimPool:
 
 
 if __name__ == "__main__":
-    # Import the module under its own name so results unpickle as sim_workers.ChunkResult.
+    # Import the module under its own name so results unpickle as sim_pool.ChunkResult.
+    from srpo_lerobot.eval.sim_pool import SimSettings as Settings
     from srpo_lerobot.eval.sim_pool import _serve as serve
+    from srpo_lerobot.utils.processes import exit_with_parent
 
-    fd, size, steps, camera = sys.argv[1:5]
-    serve(Connection(int(fd)), int(size), int(steps) or None, camera)
+    fd, parent_pid, settings = sys.argv[1:4]
+    exit_with_parent(int(parent_pid))
+    values = json.loads(settings)
+    serve(
+        Connection(int(fd)), Settings(**{**values, "video_cameras": tuple(values["video_cameras"])})
+    )

@@ -1,7 +1,8 @@
 """Policy rollouts in the sim for online SRPO: batched decisions here, physics in workers.
 
-All of a round's rollouts advance together: one batched forward pass of the policy decides an
-action chunk for every unfinished rollout, then the simulation workers execute the chunks. Each
+All of a round's rollouts advance together (the one runner of srpo_lerobot.eval.runner, shared
+with srpo-eval): one batched forward pass of the policy decides an action chunk for every
+unfinished rollout, then the simulation workers execute the chunks. Each
 rollout keeps its own video (the video camera after every step), so every rollout gets its own
 embedding: the reference code merged a group's videos into one and collapsed SRPO to GRPO. A
 rollout also keeps what the update needs: the observation, sampled tokens and their log-probs at
@@ -23,6 +24,7 @@ from lerobot.policies.factory import get_policy_class
 
 import srpo_lerobot.policies.srpo_tokens  # noqa: F401  registers --policy.type=srpo_tokens
 from sim_xarm7.model import CAMERAS
+from srpo_lerobot.eval.runner import Episode, EpisodeSpec, run_episodes
 from srpo_lerobot.eval.sim_pool import SimPool
 from srpo_lerobot.policies.srpo_tokens.modeling_srpo_tokens import tokens_to_action
 
@@ -83,44 +85,82 @@ def observation_batch(
     return batch
 
 
-class _InProgress:
-    """A rollout being collected."""
+class _Decisions:
+    """What srpo-online keeps of one rollout's decisions: its sampling generator, and at each
+    decision the observation, the sampled tokens and their log-probs."""
 
-    def __init__(self, plan: RolloutPlan, observation: dict, description: str, camera: str):
-        self.plan = plan
-        self.description = description
-        self.observation = observation
-        self.generator = torch.Generator().manual_seed(plan.sample_seed)
-        self.video = [observation["pixels"][camera]]
+    def __init__(self, sample_seed: int):
+        self.generator = torch.Generator().manual_seed(sample_seed)
         self.pixels: dict[str, list] = {c: [] for c in CAMERAS}
         self.observations: dict[str, list] = {k: [] for k in OBS_KEYS}
-        self.tokens, self.log_probs, self.executed = [], [], []
-        self.success, self.progress, self.done = False, 0.0, False
-        self.max_progress = 0.0
+        self.tokens, self.log_probs = [], []
 
-    def record_decision(self, tokens: np.ndarray, log_probs: np.ndarray) -> None:
+    def record(self, observation: dict, tokens: np.ndarray, log_probs: np.ndarray) -> None:
         for c in CAMERAS:
-            self.pixels[c].append(self.observation["pixels"][c])
+            self.pixels[c].append(observation["pixels"][c])
         for k in OBS_KEYS:
-            self.observations[k].append(self.observation[k])
+            self.observations[k].append(observation[k])
         self.tokens.append(tokens)
         self.log_probs.append(log_probs)
 
-    def finish(self) -> Rollout:
-        return Rollout(
-            plan=self.plan,
-            task_description=self.description,
-            success=self.success,
-            length=len(self.video) - 1,
-            final_progress=self.progress,
-            max_progress=self.max_progress,
-            video=np.stack(self.video),
-            pixels={c: np.stack(v) for c, v in self.pixels.items()},
-            observations={k: np.stack(v).astype(np.float32) for k, v in self.observations.items()},
-            tokens=np.stack(self.tokens).astype(np.int64),
-            log_probs=np.stack(self.log_probs).astype(np.float32),
-            executed=np.asarray(self.executed, dtype=np.int64),
+
+class TokenSampler:
+    """The token policy as a runner Decider: one batched forward pass samples an action chunk
+    for every running rollout of the group, each from its own seeded generator (it keeps no
+    state between decisions, so ended rollouts simply leave the batch)."""
+
+    def __init__(self, policy, preprocessor, postprocessor, temperature: float, seeds: list[int]):
+        self.policy = policy
+        self.preprocessor, self.postprocessor = preprocessor, postprocessor
+        self.temperature = temperature
+        self.seeds = seeds  # sampling seed by episode index
+
+    def start(self, group: list[Episode]) -> None:
+        for episode in group:
+            episode.decisions = _Decisions(self.seeds[episode.index])
+
+    def decide(self, group: list[Episode]) -> list[np.ndarray | None]:
+        active = [e for e in group if not e.done]
+        batch = self.preprocessor(
+            observation_batch(
+                {c: np.stack([e.observation["pixels"][c] for e in active]) for c in CAMERAS},
+                {k: np.stack([e.observation[k] for e in active]) for k in OBS_KEYS},
+                [e.task_description for e in active],
+            )
         )
+        config = self.policy.config
+        tokens, log_probs = self.policy.sample_tokens(
+            batch, self.temperature, [e.decisions.generator for e in active]
+        )
+        actions = self.postprocessor(tokens_to_action(tokens, config.n_bins)).numpy()
+        chunks = {}
+        for row, episode in enumerate(active):
+            episode.decisions.record(
+                episode.observation, tokens[row].numpy(), log_probs[row].numpy()
+            )
+            chunks[episode.index] = actions[row, : config.n_action_steps]
+        return [chunks.get(e.index) for e in group]
+
+
+def finish(plan: RolloutPlan, episode: Episode) -> Rollout:
+    decisions = episode.decisions
+    # max_progress is the most progress at the end of a chunk (srpo-online's definition, which
+    # its sim_progress reward ablation was measured with), not at every step as in srpo-eval.
+    chunk_ends = np.cumsum(episode.executed)
+    return Rollout(
+        plan=plan,
+        task_description=episode.task_description,
+        success=episode.success,
+        length=episode.length,
+        final_progress=episode.progresses[-1],
+        max_progress=max(0.0, *(episode.progresses[i] for i in chunk_ends)),
+        video=np.stack(episode.video),
+        pixels={c: np.stack(v) for c, v in decisions.pixels.items()},
+        observations={k: np.stack(v).astype(np.float32) for k, v in decisions.observations.items()},
+        tokens=np.stack(decisions.tokens).astype(np.int64),
+        log_probs=np.stack(decisions.log_probs).astype(np.float32),
+        executed=np.asarray(episode.executed, dtype=np.int64),
+    )
 
 
 @torch.no_grad()
@@ -133,39 +173,17 @@ def collect_rollouts(
     temperature: float,
     video_camera: str = "front",
 ) -> list[Rollout]:
-    """Run every plan to the end of its episode; rollouts in plan order."""
+    """Run every plan to the end of its episode, all at once (one group, one slot per plan);
+    rollouts in plan order. The video is the pool's video camera(s); `video_camera` must be it."""
+    if sim.settings.video_cameras != (video_camera,):
+        raise ValueError(
+            f"the sim pool films {sim.settings.video_cameras}, the rollouts want {video_camera!r}; "
+            f"build the SimPool with video_cameras={video_camera!r}"
+        )
     policy.eval()
-    config = policy.config
-    starts = sim.reset([(slot, p.task, p.env_seed) for slot, p in enumerate(plans)])
-    running = [
-        _InProgress(plan, obs, description, video_camera)
-        for plan, (obs, description) in zip(plans, starts, strict=True)
-    ]
-    while active := [slot for slot, r in enumerate(running) if not r.done]:
-        batch = preprocessor(
-            observation_batch(
-                {
-                    c: np.stack([running[s].observation["pixels"][c] for s in active])
-                    for c in CAMERAS
-                },
-                {k: np.stack([running[s].observation[k] for s in active]) for k in OBS_KEYS},
-                [running[s].description for s in active],
-            )
-        )
-        tokens, log_probs = policy.sample_tokens(
-            batch, temperature, [running[s].generator for s in active]
-        )
-        actions = postprocessor(tokens_to_action(tokens, config.n_bins)).numpy()
-        for row, slot in enumerate(active):
-            running[slot].record_decision(tokens[row].numpy(), log_probs[row].numpy())
-        results = sim.step(
-            [(slot, actions[row, : config.n_action_steps]) for row, slot in enumerate(active)]
-        )
-        for slot, result in zip(active, results, strict=True):
-            r = running[slot]
-            r.observation = result.observation
-            r.video.extend(result.frames)
-            r.executed.append(result.executed)
-            r.done, r.success, r.progress = result.done, result.success, result.progress
-            r.max_progress = max(r.max_progress, result.progress)
-    return [r.finish() for r in running]
+    sampler = TokenSampler(
+        policy, preprocessor, postprocessor, temperature, [p.sample_seed for p in plans]
+    )
+    specs = [EpisodeSpec(p.task, p.env_seed, render=True, video=True) for p in plans]
+    episodes = run_episodes(specs, sim, [sampler], group_size=max(1, len(plans)))
+    return [finish(plan, episode) for plan, episode in zip(plans, episodes, strict=True)]
