@@ -173,7 +173,7 @@ def test_agrees_with_lerobot_eval(checkpoint, tmp_path, monkeypatch):
     from lerobot.scripts.lerobot_eval import eval_main
 
     recorded = RecordedActions(monkeypatch)
-    ours = evaluate(eval_config(checkpoint, tmp_path / "srpo"))
+    ours = evaluate(eval_config(checkpoint, tmp_path / "srpo", num_videos=3))
     our_actions = recorded.take()
 
     monkeypatch.setattr(
@@ -204,6 +204,25 @@ def test_agrees_with_lerobot_eval(checkpoint, tmp_path, monkeypatch):
     assert task_metrics["successes"] == [r["success"] for r in ours["per_episode"]]
     assert [len(a) for a in our_actions] == [r["length"] for r in ours["per_episode"]]
 
+    # eval_info.json in lerobot-eval's layout too: same keys, same figures, same video names
+    assert set(ours["overall"]) == set(lerobot_info["overall"])
+    assert set(ours["per_group"]) == set(lerobot_info["per_group"]) == {TASK}
+    assert set(ours["per_group"][TASK]) == set(lerobot_info["per_group"][TASK])
+    (our_task,) = ours["per_task"]
+    assert set(our_task) == set(lerobot_info["per_task"][0]) == {"task_group", "task_id", "metrics"}
+    assert set(our_task["metrics"]) == set(task_metrics)
+    for key in ("pc_success", "avg_sum_reward", "avg_max_reward", "n_episodes"):
+        assert ours["overall"][key] == lerobot_info["overall"][key], key
+    assert our_task["metrics"]["sum_rewards"] == task_metrics["sum_rewards"]
+
+    def video_names(info, root):
+        return [str(Path(p).relative_to(root)) for p in info["overall"]["video_paths"]]
+
+    assert video_names(ours, tmp_path / "srpo") == video_names(lerobot_info, tmp_path / "lerobot")
+    assert video_names(ours, tmp_path / "srpo")[0] == f"videos/{TASK}_0/eval_episode_0.mp4"
+    assert [r["video"] for r in ours["per_episode"]] == video_names(ours, tmp_path / "srpo")
+    assert all(Path(p).stat().st_size > 0 for p in ours["overall"]["video_paths"])
+
 
 def test_camera_policy_gets_its_image_size(tmp_path):
     """A policy reading both cameras at 64 px: the env renders at 64 px for it (and the video)."""
@@ -218,6 +237,35 @@ def test_camera_policy_gets_its_image_size(tmp_path):
     with av.open(str(tmp_path / "eval" / row["video"])) as container:
         frame = next(container.decode(video=0))
     assert (frame.height, frame.width) == (64, 128)
+
+
+def test_lerobot_flag_spellings(checkpoint, tmp_path, monkeypatch):
+    """--env.task, --eval.n_episodes and --eval.batch_size mean --task, --num_episodes and
+    --batch_size; both `--flag=value` and `--flag value` forms."""
+    assert eval_script.rewrite_aliases(["--env.task", "put_pear", "--eval.n_episodes=3"]) == [
+        "--task",
+        "put_pear",
+        "--num_episodes=3",
+    ]
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "srpo-eval",
+            f"--policy.path={checkpoint}",
+            f"--output_dir={tmp_path}",
+            "--env.task=put_pear",
+            "--eval.n_episodes=2",
+            "--eval.batch_size=2",
+            "--num_workers=0",
+            "--num_videos=0",
+            "--episode_length=3",
+        ],
+    )
+    eval_script.main()
+    info = json.loads((tmp_path / "eval_info.json").read_text())
+    assert info["task"] == "put_pear" and info["config"]["batch_size"] == 2
+    assert info["overall"]["n_episodes"] == 2 and len(info["per_episode"]) == 2
 
 
 def test_wilson_interval_known_values():

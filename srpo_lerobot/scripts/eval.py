@@ -7,9 +7,12 @@ Episode i starts from env seed `seed + i`, lerobot-eval's numbering, so both too
 same episodes; every episode also reseeds torch, so a result depends on (seed, i) alone, never on
 which worker ran it. The policy is loaded as lerobot-eval loads it (config, weights, its own
 pre/post processors, `preprocess_observation` plus the task string), so any LeRobot policy runs.
-Writes EVAL/eval_info.json (per-episode rows + aggregates) and EVAL/videos/episode_XXXX.mp4;
-`--record_root=DIR` also records every rollout into a new LeRobotDataset with srpo-record's
-features and labels (expert_mode "policy"), ready for srpo-score / srpo-retrain.
+Writes EVAL/eval_info.json (per-episode rows and aggregates, in the project's layout and in
+lerobot-eval's) and EVAL/videos/<task>_0/eval_episode_<i>.mp4; `--record_root=DIR` also records
+every rollout into a new LeRobotDataset with srpo-record's features and labels (expert_mode
+"policy"), ready for srpo-score / srpo-retrain.
+
+lerobot-eval's spellings of the same flags are accepted too (LEROBOT_FLAG_ALIASES).
 """
 
 import logging
@@ -25,12 +28,29 @@ from srpo_lerobot.utils.cli import stop_on_sigterm
 
 logger = logging.getLogger(__name__)
 
+# lerobot-eval's flag -> srpo-eval's flag of the same meaning. --eval.batch_size is the number of
+# envs stepped together through one batched select_action in both tools.
+LEROBOT_FLAG_ALIASES = {
+    "--env.task": "--task",
+    "--eval.n_episodes": "--num_episodes",
+    "--eval.batch_size": "--batch_size",
+}
+
+
+def rewrite_aliases(args: list[str]) -> list[str]:
+    """LeRobot's spellings (`--env.task=X` or `--env.task X`) -> the project's, before parsing."""
+    rewritten = []
+    for arg in args:
+        name, sep, value = arg.partition("=")
+        rewritten.append(LEROBOT_FLAG_ALIASES.get(name, name) + sep + value)
+    return rewritten
+
 
 def main() -> None:
     init_logging()
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder of --record_root is verbose otherwise
-    cfg = draccus.parse(SRPOEvalConfig, args=sys.argv[1:])
+    cfg = draccus.parse(SRPOEvalConfig, args=rewrite_aliases(sys.argv[1:]))
     stop_on_sigterm()
     try:
         info = evaluate(cfg)
