@@ -48,12 +48,18 @@ $(VENV)/.deps-installed:
 	"$(PY)" -m pip install --quiet -r requirements.lock $(PIP_QUIET)
 	@touch "$@"
 
-# The project itself is installed editable into the shared venv; re-point it whenever this clone or
+# The project itself is installed editable into the shared venv, with its LeRobot plugin
+# distributions (plugins/lerobot_*: LeRobot's scripts import installed `lerobot_env_*` /
+# `lerobot_policy_*` distributions, so lerobot-train / lerobot-eval know `--env.type=sim_xarm7` and
+# `--policy.type=srpo_tokens|srpo_flow` with no flag); re-point them whenever this clone or a
 # pyproject.toml differs from what is installed (cheap: no dependency resolution).
+PLUGIN_PYPROJECTS := $(sort $(wildcard plugins/lerobot_*/pyproject.toml))
 venv: sysdeps $(VENV)/.deps-installed
-	@stamp="$(CURDIR) $$(sha256sum pyproject.toml | cut -c1-12)"; \
+	@stamp="$(CURDIR) $$(cat pyproject.toml $(PLUGIN_PYPROJECTS) | sha256sum | cut -c1-12)"; \
 	if [ "$$(cat "$(VENV)/.project-installed" 2>/dev/null)" != "$$stamp" ]; then \
-		"$(PY)" -m pip install --quiet --no-deps --no-build-isolation -e . > "$(VENV)/.project-install.log" 2>&1 \
+		{ "$(PY)" -m pip install --quiet --no-deps --no-build-isolation -e . \
+			$(addprefix -e ,$(dir $(PLUGIN_PYPROJECTS))) \
+			&& "$(PY)" -m srpo_lerobot.utils.lerobot_plugins; } > "$(VENV)/.project-install.log" 2>&1 \
 			|| { cat "$(VENV)/.project-install.log"; exit 1; }; \
 		echo "$$stamp" > "$(VENV)/.project-installed"; \
 	fi
