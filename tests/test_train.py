@@ -442,3 +442,26 @@ def test_policy_frames_reader_gives_lerobots_items(dataset_root, episodes):
                 torch.testing.assert_close(value, want[key], rtol=0, atol=0, msg=key)
             else:
                 assert value == want[key], key
+
+
+@pytest.mark.parametrize("config_name", ["act", "diffusion"])
+def test_backbone_download_is_turned_off_with_one_warning_and_can_be_kept(config_name, caplog):
+    from lerobot.configs.policies import PreTrainedConfig
+
+    config_class = PreTrainedConfig.get_choice_class(config_name)
+    policy = config_class()
+    with caplog.at_level("WARNING"):
+        train_module.without_backbone_download(policy)
+    assert policy.pretrained_backbone_weights is None
+    warnings = [
+        r.getMessage() for r in caplog.records if "pretrained_backbone_weights" in r.getMessage()
+    ]
+    assert len(warnings) == 1, warnings
+    assert "download" in warnings[0] and "offline" in warnings[0]
+    assert "--policy.pretrained_backbone_weights=IMAGENET1K_V1" in warnings[0]
+
+    kept = config_class(pretrained_backbone_weights="IMAGENET1K_V1")
+    caplog.clear()
+    train_module.without_backbone_download(kept)
+    assert kept.pretrained_backbone_weights == "IMAGENET1K_V1"
+    assert not caplog.records

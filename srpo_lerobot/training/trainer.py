@@ -155,8 +155,8 @@ class SRPOTrainConfig(TrainPipelineConfig):
 def without_backbone_download(policy: PreTrainedConfig) -> None:
     """ACT/Diffusion default to ImageNet backbone weights, a download: default to none instead.
 
-    Diffusion then uses group norm (its batch norm is meant for pretrained statistics). An explicit
-    other choice of weights is kept.
+    Diffusion then uses group norm (its batch norm is meant for pretrained statistics). Any other
+    spelling of weights is kept, so `IMAGENET1K_V1` (the same weights) opts in to the download.
     """
     fields = type(policy).__dataclass_fields__
     if "pretrained_backbone_weights" not in fields:
@@ -164,7 +164,13 @@ def without_backbone_download(policy: PreTrainedConfig) -> None:
     default = fields["pretrained_backbone_weights"].default
     if default is None or policy.pretrained_backbone_weights != default:
         return
-    logging.info(f"pretrained_backbone_weights: {default} -> None (nothing is downloaded)")
+    # A warning: validate() runs before init_logging, and this departs from lerobot-train's default.
+    logging.warning(
+        f"srpo-train: --policy.pretrained_backbone_weights={default} (the {policy.type} default) -> "
+        "null: those ImageNet weights are a download (download.pytorch.org) and runs here are "
+        "offline; where it is reachable, pass --policy.pretrained_backbone_weights=IMAGENET1K_V1 "
+        "to start from them"
+    )
     policy.pretrained_backbone_weights = None
     if "use_group_norm" in fields:
         policy.use_group_norm = True
