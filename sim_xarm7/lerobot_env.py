@@ -1,10 +1,11 @@
 """LeRobot env registration, so `lerobot-eval --env.type=sim_xarm7` runs any LeRobot policy on
 the sim tasks.
 
-LeRobot resolves `--env.type` while parsing the CLI, so this module must be imported first:
+LeRobot resolves `--env.type` while parsing the CLI, so this module must be imported first: the
+plugin distribution `lerobot_env_sim_xarm7` (plugins/, installed by `make venv`) imports it, as
+LeRobot's scripts import every installed `lerobot_env_*` distribution. Without that install,
 `lerobot-eval --env.discover_packages_path=sim_xarm7 --env.type=sim_xarm7 --env.task=put_apple ...`
-imports the `sim_xarm7` package with all its modules (lerobot's `load_plugin`) and needs no install
-step. `--env.task` takes one task, a comma-separated list or `all` (one eval suite per task).
+imports the `sim_xarm7` package with all its modules (lerobot's `load_plugin`). `--env.task` takes one task, a comma-separated list or `all` (one eval suite per task).
 """
 
 from __future__ import annotations
