@@ -12,6 +12,8 @@ Choices the paper leaves open, fixed here:
   since successes all end at exactly 1). NaN unless each side has two episodes: successes have no
   spread by construction, so one failure leaves the pooled std unestimated (it read as 0 and gave
   SMD ~1e6, which swamped the average over tasks).
+- start gap: |mean R_0 of failures - mean R_0 of successes| (first-step progress): on alike start
+  scenes both kinds should start alike when successes and failures share one scale.
 """
 
 from __future__ import annotations
@@ -88,6 +90,15 @@ def standardised_mean_difference(x: np.ndarray, y: np.ndarray) -> float:
     return float((x.mean() - y.mean()) / max(pooled, SMD_STD_FLOOR))
 
 
+def start_gap(success_curves: Sequence[np.ndarray], failure_curves: Sequence[np.ndarray]) -> float:
+    """|mean first-step progress of failures - that of successes|; NaN when a side is empty."""
+    if not success_curves or not failure_curves:
+        return float("nan")
+    first_s = np.mean([c[0] for c in success_curves])
+    first_f = np.mean([c[0] for c in failure_curves])
+    return float(abs(first_f - first_s))
+
+
 def ground_truth_spearman(curves: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> float:
     """Mean per-episode Spearman between predicted and ground-truth progress (flat truths skipped)."""
     values = [spearman(np.asarray(t), np.asarray(c)) for c, t in zip(curves, truths, strict=True)]
@@ -112,6 +123,7 @@ def task_metrics(
         "MMD": rbf_mmd2(finals_s, finals_f),
         "JSD": jensen_shannon(steps_s, steps_f),
         "SMD": standardised_mean_difference(finals_s, finals_f),
+        "start_gap": start_gap(success_curves, failure_curves),
         "n_success": len(success_curves),
         "n_failure": len(failure_curves),
     }
