@@ -52,6 +52,8 @@ def _tree_digest(folder):
 
 
 def _config(root, tmp_path, encoder=None, **progress):
+    """The paper's construction unless `method` is given (most tests here check its rules)."""
+    progress.setdefault("method", "paper")
     return ScoreConfig(
         dataset=DatasetConfig(root=root),
         encoder=encoder or PixelEncoderConfig(),
@@ -168,8 +170,8 @@ def test_missing_video_names_the_episode(root, tmp_path):
 def test_nan_episodes_are_reported_not_scored(root, tmp_path, monkeypatch):
     original = score.prefix_embeddings
 
-    def nan_for_episode_two(encoder, frames, cfg):
-        out = original(encoder, frames, cfg)
+    def nan_for_episode_two(encoder, frames, cfg, steps=None):
+        out = original(encoder, frames, cfg, steps)
         return out * np.nan if len(frames) == len_two else out
 
     len_two = len(pd.read_parquet(root / "data").query("episode_index == 2"))
@@ -214,11 +216,11 @@ def test_interrupted_run_resumes_from_its_cache(root, tmp_path, monkeypatch):
     original = score.prefix_embeddings
     calls = []
 
-    def interrupt_on_fifth(encoder, frames, cfg):
+    def interrupt_on_fifth(encoder, frames, cfg, steps=None):
         calls.append(len(frames))
         if len(calls) == 5:
             raise KeyboardInterrupt
-        return original(encoder, frames, cfg)
+        return original(encoder, frames, cfg, steps)
 
     monkeypatch.setattr(score, "prefix_embeddings", interrupt_on_fifth)
     with pytest.raises(KeyboardInterrupt):
@@ -281,3 +283,27 @@ def test_encoder_flags_without_a_type_mean_the_world_model(tmp_path):
     assert (cfg.encoder.path, cfg.encoder.aggregation) == ("ckpt", "extremes")
     cfg = draccus.parse(ScoreConfig, args=[f"--dataset.root={tmp_path}", "--encoder.type=pixel"])
     assert isinstance(cfg.encoder, PixelEncoderConfig)
+
+
+def test_aligned_progress_puts_every_episode_on_one_scale(root, tmp_path):
+    """The default construction: successes and failures aligned along the task's successes."""
+    assert ProgressConfig().method == "aligned"
+    result = score_dataset(_config(root, tmp_path, RandomCNNConfig(), method="aligned"))
+    firsts = {True: [], False: []}
+    for ep in result.episodes:
+        p = result.table["progress"][slice(*ep["rows"])]
+        assert np.isfinite(p).all() and (p >= 0).all() and (p <= 1 + 1e-6).all()
+        firsts[ep["success"]].append(p[0])
+    assert abs(np.mean(firsts[True]) - np.mean(firsts[False])) < 0.1  # alike starts
+    for task in result.summary["tasks"].values():
+        refs = task["progress_references"]
+        successes = {e["episode_index"] for e in result.episodes if e["success"]}
+        assert set(refs["episode_indices"]) <= successes and refs["bandwidth"] > 0
+    assert result.summary["progress"]["method"] == "aligned"
+
+
+def test_unknown_or_unusable_progress_method_is_refused(root, tmp_path):
+    with pytest.raises(ValueError, match=r"progress\.method"):
+        score_dataset(_config(root, tmp_path, method="nope"))
+    with pytest.raises(ValueError, match="causal"):
+        score_dataset(_config(root, tmp_path, method="aligned", mode="prefix"))

@@ -7,11 +7,16 @@ centre_distance and centre_cluster (each step's nearest success centre of its ta
 progress_sparse, progress_dense; the last two carry the same SRPO progress so LeRobot's RA-BC
 `--sample_weighting.progress_path=DIR/srpo_progress.parquet` works with either head_mode) and
 DIR/srpo_progress.json. The dataset's own files are never modified. Two streaming passes: (1)
-encode every episode once (successes are scored right away; failures' prefix embeddings are
-cached on disk, which also makes an interrupted run resume), (2) cluster each task's successes
-and score the failures against the centres.
+encode every episode once (per-step features and prefix embeddings are cached on disk, which also
+makes an interrupted run resume), (2) per task, cluster the successes and score every episode with
+the `--progress.method` (`PROGRESS_METHODS`):
+- `aligned` (default): every episode, success or failure, on one scale set by the task's
+  successes (reference-aligned progress, `alignment.py`).
+- `paper`: the SRPO paper's construction (successes against their own video, failures against the
+  nearest success centre); the paper's benchmark protocol and the online trajectory reward.
 """
 
+import abc
 import hashlib
 import logging
 import shutil
@@ -33,6 +38,12 @@ from srpo_lerobot.datasets.episodes import (
 )
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME
 from srpo_lerobot.rewards.srpo.advantages import AdvantageConfig, BinnedDeltaMoments, progress_delta
+from srpo_lerobot.rewards.srpo.alignment import (
+    AlignedReferences,
+    aligned_progress,
+    fit_references,
+    step_embeddings,
+)
 from srpo_lerobot.rewards.srpo.clusters import ClusterConfig, SuccessClusters, fit_success_clusters
 from srpo_lerobot.rewards.srpo.encoders import Encoder, EncoderConfig, make_encoder
 from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
@@ -57,10 +68,15 @@ CACHE_DIR = ".srpo_cache"
 # (the pixel baseline's 27k-wide frames would need GBs of disk).
 MAX_CACHED_WIDTH = 4096
 MODES = ("causal", "prefix")
+# Version of the per-episode cache's contents (part of its key).
+CACHE_FORMAT = "2"
 
 
 @dataclass
 class ProgressConfig:
+    # How episodes get their per-step progress (PROGRESS_METHODS): aligned (one scale for successes
+    # and failures, set by the task's successes) or paper (the SRPO paper's construction).
+    method: str = "aligned"
     # causal: every frame/chunk encoded once and aggregated causally, O(T) encoder work.
     # prefix: the paper's re-encoding of every prefix [0..t], O(T^2); to check fidelity on short episodes.
     mode: str = "causal"
@@ -72,6 +88,12 @@ class ProgressConfig:
     failure_reward: str = "sigmoid"
     # Ablation "fixed external references": take the success references from this dataset instead.
     reference_root: Path | None = None
+    # aligned: at most this many successes per task as references (k-medoids of their videos).
+    references: int = 16
+    # aligned: weight of the running-mean context appended to the per-frame features (0: none).
+    context_weight: float = 0.0
+    # aligned: probability per step of a jump anywhere along a reference (e.g. an object dropped).
+    jump: float = 0.01
 
 
 @dataclass
@@ -100,6 +122,11 @@ class ScoreConfig:
             )
         if not 0 <= self.progress.alpha <= 1:
             raise ValueError(f"--progress.alpha={self.progress.alpha} must be in [0, 1].")
+        if self.progress.method not in PROGRESS_METHODS:
+            raise ValueError(
+                f"--progress.method={self.progress.method!r} is not one of {list(PROGRESS_METHODS)}."
+            )
+        PROGRESS_METHODS[self.progress.method].validate(self.progress)
 
 
 @dataclass
@@ -111,10 +138,14 @@ class ScoreResult:
     episodes: list[dict]
 
 
-def prefix_embeddings(encoder: Encoder, frames: np.ndarray, cfg: ProgressConfig) -> np.ndarray:
-    """Embedding of the context [0..t] for every step t."""
+def prefix_embeddings(
+    encoder: Encoder, frames: np.ndarray, cfg: ProgressConfig, steps: np.ndarray | None = None
+) -> np.ndarray:
+    """Embedding of the context [0..t] for every step t (causal: from `steps`, the per-frame
+    features, when given)."""
     if cfg.mode == "causal":
-        return causal_prefix_embeddings(encoder.frame_features(frames), encoder.aggregation)
+        steps = encoder.frame_features(frames) if steps is None else steps
+        return causal_prefix_embeddings(steps, encoder.aggregation)
     first = min(cfg.min_context, len(frames))
     return np.stack(
         [encoder.clip_embedding(frames[: max(t + 1, first)]) for t in range(len(frames))]
@@ -165,7 +196,10 @@ def _encode_pass(
         else:
             episode = reader.read(ep_idx)
             problem = _problem(episode, None)
-            embeddings = None if problem else prefix_embeddings(encoder, episode.frames, cfg)
+            # causal mode: the per-frame features, encoded once (prefix embeddings aggregate them)
+            causal = not problem and cfg.mode == "causal"
+            steps = encoder.frame_features(episode.frames) if causal else None
+            embeddings = None if problem else prefix_embeddings(encoder, episode.frames, cfg, steps)
             problem = problem or _problem(episode, embeddings)
             record = {
                 "episode_index": np.int64(ep_idx),
@@ -183,9 +217,15 @@ def _encode_pass(
                     )
                 if embeddings.shape[1] <= MAX_CACHED_WIDTH:
                     record["prefix"] = embeddings.astype(np.float32)
+                if steps is not None and steps.shape[1] <= MAX_CACHED_WIDTH:
+                    record["steps"] = np.asarray(steps, dtype=np.float32)
             _atomic_npz(path, **record)
-        # prefix embeddings stay on disk until pass 2: memory holds one episode's at a time
-        record = {k: (v.item() if v.ndim == 0 else v) for k, v in record.items() if k != "prefix"}
+        # prefix embeddings and step features stay on disk until pass 2: one episode's at a time
+        record = {
+            k: (v.item() if v.ndim == 0 else v)
+            for k, v in record.items()
+            if k not in ("prefix", "steps")
+        }
         record["cache_path"] = path
         if record["problem"]:
             logger.warning("Episode %d not scored: %s", record["episode_index"], record["problem"])
@@ -204,6 +244,7 @@ def _cache_key(reader: EpisodeReader, encoder: Encoder, cfg: ProgressConfig) -> 
         reader.cfg.camera,
         cfg.mode,
         str(cfg.min_context),
+        CACHE_FORMAT,
     ]
     return hashlib.sha256("|".join(parts).encode()).hexdigest()[:16]
 
@@ -216,6 +257,127 @@ def _task_references(
         if r["success"]:
             by_task.setdefault(r["task"], []).append(r["video"])
     return {t: fit_success_clusters(np.stack(v), metric, cfg) for t, v in by_task.items() if v}
+
+
+class StepLoader:
+    """An episode's cached per-frame features (re-encoded when too wide to cache)."""
+
+    def __init__(self, reader: EpisodeReader, encoder: Encoder):
+        self.reader, self.encoder = reader, encoder
+
+    def __call__(self, record: dict) -> np.ndarray:
+        with np.load(record["cache_path"], allow_pickle=False) as saved:
+            if "steps" in saved.files:
+                return saved["steps"]
+        episode = self.reader.read(int(record["episode_index"]))
+        return self.encoder.frame_features(episode.frames)
+
+
+class ProgressMethod(abc.ABC):
+    """How one task's episodes get their per-step progress from the task's successes."""
+
+    def __init__(self, cfg: ProgressConfig):
+        self.cfg = cfg
+
+    @classmethod
+    def validate(cls, cfg: ProgressConfig) -> None:
+        """Raise ValueError for settings the method cannot use (none by default)."""
+        return None
+
+    def fit(self, successes: list[dict], load_steps: StepLoader, own_references: bool) -> dict:
+        """Prepare the task from its reference successes (records); returns a summary."""
+        return {}
+
+    @abc.abstractmethod
+    def score(
+        self,
+        record: dict,
+        load_steps: StepLoader,
+        to_success: np.ndarray | None,
+        scale: FailureScale | None,
+    ) -> np.ndarray:
+        """Progress (T,) of one episode; `to_success`: its steps' distances to the nearest
+        success centre, `scale`: the task's failure scale (paper construction)."""
+
+
+PROGRESS_METHODS: dict[str, type[ProgressMethod]] = {}
+
+
+def register_progress_method(name: str):
+    def wrap(cls: type[ProgressMethod]) -> type[ProgressMethod]:
+        PROGRESS_METHODS[name] = cls
+        return cls
+
+    return wrap
+
+
+@register_progress_method("paper")
+class PaperProgress(ProgressMethod):
+    """SRPO paper (appendix B): a success's prefix against its own full video (min-max, ends at
+    1, computed in pass 1), a failure's against the nearest success-cluster centre
+    (`failure_reward`: alpha * sigmoid of the distance standardised over the task's failures, or
+    the benchmark's 1 - d / max d)."""
+
+    def score(self, record, load_steps, to_success, scale):
+        if record["success"]:
+            return record["progress"]
+        return failure_curve(to_success, scale, self.cfg)
+
+
+@register_progress_method("aligned")
+class AlignedProgress(ProgressMethod):
+    """Every episode along the task's reference successes (`alignment.aligned_progress`): the
+    expected normalised reference time of where it is, one scale for successes and failures; a
+    success is never aligned to itself."""
+
+    @classmethod
+    def validate(cls, cfg: ProgressConfig) -> None:
+        if cfg.mode != "causal":
+            raise ValueError(
+                "--progress.method=aligned needs per-frame features: --progress.mode=causal."
+            )
+        if cfg.references < 1:
+            raise ValueError(f"--progress.references={cfg.references} must be >= 1.")
+        if cfg.context_weight < 0:
+            raise ValueError(f"--progress.context_weight={cfg.context_weight} must be >= 0.")
+        if not 0 <= cfg.jump < 1:
+            raise ValueError(f"--progress.jump={cfg.jump} must be in [0, 1).")
+
+    def fit(self, successes, load_steps, own_references):
+        videos = np.stack([r["video"] for r in successes])
+        indices = [int(r["episode_index"]) for r in successes]
+        # only the chosen references' features are loaded: memory is K episodes per task
+        chosen = fit_references(
+            _LazyList(successes, lambda r: step_embeddings(load_steps(r), self.cfg.context_weight)),
+            videos,
+            indices,
+            self.cfg.references,
+        )
+        self.references: AlignedReferences = chosen
+        self.own_references = own_references
+        return chosen.summary()
+
+    def score(self, record, load_steps, to_success, scale):
+        refs = self.references
+        own = int(record["episode_index"]) if self.own_references else None
+        others = [e for e, i in zip(refs.embeddings, refs.episode_indices, strict=True) if i != own]
+        # a task's only success has no other success to refer to: it is aligned to itself
+        others = others or refs.embeddings
+        query = step_embeddings(load_steps(record), self.cfg.context_weight)
+        return aligned_progress(query, others, refs.bandwidth, self.cfg.jump)
+
+
+class _LazyList:
+    """A read-only sequence whose items are computed on access (so unchosen ones never load)."""
+
+    def __init__(self, items: list, load):
+        self.items, self.load = items, load
+
+    def __getitem__(self, i: int):
+        return self.load(self.items[i])
+
+    def __len__(self) -> int:
+        return len(self.items)
 
 
 def score_dataset(cfg: ScoreConfig) -> ScoreResult:
@@ -265,30 +427,39 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
             "Task %r has no success to refer to: its failures are left unshaped (progress 0).", task
         )
 
-    # pass 2: every step's nearest success centre of its task (what scores the failures; shown by
-    # srpo-viz for all episodes). A success whose prefix was too wide to cache is not re-encoded.
-    for r in tqdm(records, desc="nearest success centres", unit="ep", disable=not records):
-        task, n = r["task"], len(r["index"])
-        r["centre_distance"] = np.full(n, np.nan)
-        r["centre_cluster"] = np.full(n, -1, dtype=np.int64)
-        if task not in references:
-            if not r["success"]:
-                r["progress"] = np.zeros(n)
-            continue
-        with np.load(r["cache_path"], allow_pickle=False) as saved:
-            prefix = saved["prefix"] if "prefix" in saved.files else None
-        if prefix is None and r["success"]:
-            continue
-        if prefix is None:
-            episode = reader.read(int(r["episode_index"]))
-            prefix = prefix_embeddings(encoder, episode.frames, cfg.progress)
-        to_success, r["centre_cluster"] = nearest_reference(
-            prefix, references[task].centres, encoder.metric
-        )
-        r["centre_distance"] = to_success
-        if r["success"]:
-            continue
-        r["progress"] = failure_curve(to_success, scales[task], cfg.progress)
+    # pass 2, task by task: every step's nearest success centre of its task (shown by srpo-viz;
+    # what scores the failures in the paper's construction), and every episode's progress by the
+    # progress method. A success whose prefix was too wide to cache gets no centre distance.
+    method = PROGRESS_METHODS[cfg.progress.method](cfg.progress)
+    load_steps = StepLoader(reader, encoder)
+    method_references: dict[str, dict] = {}
+    reference_successes = ref_records if cfg.progress.reference_root is not None else records
+    for task in tqdm(tasks, desc=f"scoring ({cfg.progress.method})", unit="task"):
+        task_records = [r for r in records if r["task"] == task]
+        if task in references:
+            successes = [r for r in reference_successes if r["task"] == task and r["success"]]
+            method_references[task] = method.fit(
+                successes, load_steps, own_references=cfg.progress.reference_root is None
+            )
+        for r in task_records:
+            n = len(r["index"])
+            r["centre_distance"] = np.full(n, np.nan)
+            r["centre_cluster"] = np.full(n, -1, dtype=np.int64)
+            if task not in references:
+                if not r["success"]:
+                    r["progress"] = np.zeros(n)
+                continue
+            with np.load(r["cache_path"], allow_pickle=False) as saved:
+                prefix = saved["prefix"] if "prefix" in saved.files else None
+            if prefix is None and not r["success"]:
+                episode = reader.read(int(r["episode_index"]))
+                prefix = prefix_embeddings(encoder, episode.frames, cfg.progress)
+            if prefix is not None:
+                r["centre_distance"], r["centre_cluster"] = nearest_reference(
+                    prefix, references[task].centres, encoder.metric
+                )
+            to_success = None if prefix is None else r["centre_distance"]
+            r["progress"] = method.score(r, load_steps, to_success, scales.get(task))
     encode_seconds = time.perf_counter() - encode_began
 
     moments = BinnedDeltaMoments(cfg.advantage.time_bins)
@@ -359,6 +530,7 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
                 "n_success": sum(1 for r in records if r["task"] == t and r["success"]),
                 "n_failure": sum(1 for r in records if r["task"] == t and not r["success"]),
                 "references": references[t].summary() if t in references else None,
+                "progress_references": method_references.get(t),
                 "failure_scale": asdict(scales[t]) if t in scales else None,
                 "unshaped": t in unshaped,
             }
