@@ -42,6 +42,9 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
         "world_model:mean_extremes",
         "random_cnn",
         "pixel",
+        "world_model@aligned",
+        "random_cnn@aligned",
+        "pixel@aligned",
     }
     for entry in saved["encoders"].values():
         avg = entry["metrics"]["average"]
@@ -53,9 +56,14 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
             "SMD",
             "GT_spearman_success",
             "GT_spearman_failure",
+            "start_gap",
         }
-        assert -1 <= avg["SC"] <= 1 and 0 <= avg["JSD"] <= 0.6932
-    assert "SMD>=10x_pixel" in report["goals_met"]
+        assert -1 <= avg["SC"] <= 1 and 0 <= avg["JSD"] <= 0.6932 and 0 <= avg["start_gap"] <= 1
+    assert set(report["goals_met"]) == {"world_model", "world_model@aligned"}
+    assert "start_gap<=0.05" in report["goals_met"]["world_model@aligned"]
+    # the aligned entries name their references: at most `references` successes per task
+    for refs in saved["encoders"]["world_model@aligned"]["progress_references"].values():
+        assert 1 <= len(refs["episode_indices"]) <= 16 and refs["bandwidth"] > 0
     perfect = saved["perfect_features"]
     assert perfect["state"]["features"] == ["observation.state"]
     assert perfect["state"]["mean"]["SC"] > 0.9
@@ -64,13 +72,24 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
     assert -1 <= perfect["state"]["mean"]["GT_spearman_failure"] <= 1
     # with the truth itself as the feature, a success's curve follows the truth
     assert perfect["ground_truth"]["mean"]["GT_spearman_success"] > 0.95
-    assert set(perfect["ground_truth"]) == {"features", "mean", "extremes", "mean_extremes"}
+    assert set(perfect["ground_truth"]) == {
+        "features",
+        "mean",
+        "extremes",
+        "mean_extremes",
+        "aligned",
+    }
+    # aligned along the successes, the truth as the feature ranks the failures' steps like the truth
+    assert perfect["ground_truth"]["aligned"]["GT_spearman_failure"] > 0.8
+    assert perfect["ground_truth"]["aligned"]["start_gap"] < 0.05
     assert (
         "| perfect features: ground_truth:mean |"
         in (tmp_path / "results" / "progress.md").read_text()
     )
     assert (tmp_path / "results" / "progress_curves.png").stat().st_size > 1000
-    assert "| world_model |" in (tmp_path / "results" / "progress.md").read_text()
+    markdown = (tmp_path / "results" / "progress.md").read_text()
+    assert "| world_model |" in markdown and "| world_model@aligned |" in markdown
+    assert "| perfect features: ground_truth@aligned |" in markdown and "start_gap" in markdown
 
 
 def test_scoring_is_measured_in_a_fresh_process(root, tmp_path):

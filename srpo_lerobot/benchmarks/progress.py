@@ -3,10 +3,13 @@
     python -m srpo_lerobot.scripts.bench progress --dataset.root=HELDOUT [--fit_root=TRAIN] --seed=0
 
 Per task, successes and failures are subsampled (seeded) to the paper's 7:3 ratio. Every encoder
-scores the same episodes through `score_dataset`; metrics are those of `srpo_lerobot.rewards.srpo.metrics`
-plus the Spearman correlation with the sim's ground-truth stage progress. Scoring throughput and
-peak memory are measured in fresh subprocesses at two dataset sizes (half and all episodes).
-Writes bench/results/progress.json, progress.md and progress_curves.png.
+scores the same episodes through `score_dataset`, with each progress construction of `methods`
+(`paper` for every entry, keyed by the entry's name; the others, e.g. `aligned`, for entries
+without an aggregation suffix, keyed `NAME@METHOD`: they align per-frame features); metrics are
+those of `srpo_lerobot.rewards.srpo.metrics` (start gap included) plus the Spearman correlation
+with the sim's ground-truth stage progress. Scoring throughput and peak memory are measured in
+fresh subprocesses at two dataset sizes (half and all episodes). Writes
+bench/results/progress.json, progress.md and progress_curves.png.
 """
 
 import json
@@ -15,7 +18,7 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +38,7 @@ from srpo_lerobot.rewards.srpo.progress import (
     success_progress,
 )
 from srpo_lerobot.rewards.srpo.scoring import (
+    PROGRESS_METHODS,
     ProgressConfig,
     ScoreConfig,
     failure_curve,
@@ -46,7 +50,16 @@ from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 
 logger = logging.getLogger(__name__)
 
-METRIC_NAMES = ("SC", "Mono", "MMD", "JSD", "SMD", "GT_spearman_success", "GT_spearman_failure")
+METRIC_NAMES = (
+    "SC",
+    "Mono",
+    "MMD",
+    "JSD",
+    "SMD",
+    "start_gap",
+    "GT_spearman_success",
+    "GT_spearman_failure",
+)
 SUCCESS_SHARE = 0.7  # the paper's 700 successes : 300 failures per task
 # Cumulative-context aggregations the perfect features are scored with (`last` is not cumulative).
 PERFECT_FEATURE_AGGREGATIONS = ("mean", "extremes", "mean_extremes")
@@ -70,11 +83,15 @@ class ProgressBenchConfig:
             "pixel",
         ]
     )
+    # Progress constructions (scoring.PROGRESS_METHODS); `paper` scores every entry, the others the
+    # entries without an aggregation suffix (they align per-frame features).
+    methods: list[str] = field(default_factory=lambda: ["paper", "aligned"])
     # Local V-JEPA 2 folder; when given, `vjepa2` is benchmarked too.
     vjepa2_path: str | None = None
     # The paper's benchmark normalises failures per episode (appendix B: farthest prefix -> 0, zero
     # distance -> 1); with the training reward (sigmoid of distances standardised over the task's
     # failures) final failure values are spread alike for any encoder, which blinds MMD and SMD.
+    # `method` is set per entry from `methods`.
     progress: ProgressConfig = field(
         default_factory=lambda: ProgressConfig(failure_reward="episode_max")
     )
@@ -133,16 +150,17 @@ def measure_scoring(cfg: ScoreConfig, episodes: list[int], work: Path) -> dict:
     """Score `episodes` in a fresh interpreter; returns its frames/s and peak RSS."""
     spec = {"dataset": {**asdict(cfg.dataset), "root": str(cfg.dataset.root), "episodes": episodes},
             "encoder": cfg.encoder.type, "encoder_kwargs": asdict(cfg.encoder), "out": str(work),
-            "seed": cfg.seed}  # fmt: skip
+            "seed": cfg.seed, "progress": {**asdict(cfg.progress), "reference_root": None
+            if cfg.progress.reference_root is None else str(cfg.progress.reference_root)}}  # fmt: skip
     code = (
         "import json, resource, sys, time\n"
         "from srpo_lerobot.rewards.srpo.encoders import EncoderConfig\n"
         "from srpo_lerobot.datasets.episodes import DatasetConfig\n"
-        "from srpo_lerobot.rewards.srpo.scoring import ScoreConfig, score_dataset\n"
+        "from srpo_lerobot.rewards.srpo.scoring import ProgressConfig, ScoreConfig, score_dataset\n"
         "spec = json.loads(sys.argv[1])\n"
         "enc = EncoderConfig.get_choice_class(spec['encoder'])(**spec['encoder_kwargs'])\n"
         "cfg = ScoreConfig(dataset=DatasetConfig(**spec['dataset']), encoder=enc,"
-        " output_dir=spec['out'], seed=spec['seed'])\n"
+        " progress=ProgressConfig(**spec['progress']), output_dir=spec['out'], seed=spec['seed'])\n"
         "r = score_dataset(cfg)\n"
         "print(json.dumps({'frames': r.summary['counts']['frames'], 'episodes': r.summary['counts']['episodes'],"
         " 'frames_per_s': r.summary['timings']['frames_per_s_scoring'],"
@@ -160,14 +178,19 @@ def measure_scoring(cfg: ScoreConfig, episodes: list[int], work: Path) -> dict:
 
 
 def perfect_feature_references(
-    reader: EpisodeReader, episodes: list[int], cfg: ProgressConfig
+    reader: EpisodeReader,
+    episodes: list[int],
+    cfg: ProgressConfig,
+    methods: tuple[str, ...] = ("paper",),
 ) -> dict[str, dict]:
     """The benchmark's metrics when the per-step features are perfect rather than encoded: the
     sim's privileged state (robot + objects), and the ground-truth stage progress itself (1-D).
 
-    Each is scored by the same construction as the encoders (causal prefix embedding, per
-    aggregation; successes vs their own video, failures vs the nearest success-cluster centre of
-    their task, normalised as `cfg.failure_reward`) and averaged over tasks like their rows. Not
+    Each is scored by the same constructions as the encoders: the paper's (causal prefix
+    embedding, per aggregation; successes vs their own video, failures vs the nearest
+    success-cluster centre of their task, normalised as `cfg.failure_reward`) and, per method in
+    `methods` other than paper, that method (key = method name, e.g. `aligned`, through the same
+    `PROGRESS_METHODS` class srpo-score uses), averaged over tasks like their rows. Not
     encoders (they read the sim, not pixels) and not upper bounds (other features can score
     higher): they show how far the construction itself goes when the features are right.
     """
@@ -203,7 +226,45 @@ def perfect_feature_references(
                         curve = failure_curve(distances(prefix, centres), scale, cfg)
                     curves.append((episode.task, episode.success, curve, episode.ground_truth))
             references[name][aggregation] = metrics_by_task(curves)["average"]
+        for method in methods:
+            if method != "paper":
+                curves = method_curves(per_step, replace(cfg, method=method))
+                references[name][method] = metrics_by_task(curves)["average"]
     return references
+
+
+def method_curves(
+    per_step: list[tuple[Episode, np.ndarray]], cfg: ProgressConfig
+) -> list[tuple[str, bool, np.ndarray, np.ndarray | None]]:
+    """(task, success, progress, truth) of episodes with given per-step features, scored by
+    `cfg.method` exactly as srpo-score does (its `PROGRESS_METHODS` class, leave-one-out)."""
+    steps = {episode.episode_index: features for episode, features in per_step}
+
+    def load(record: dict) -> np.ndarray:
+        return steps[record["episode_index"]]
+
+    records = [
+        {
+            "episode_index": e.episode_index,
+            "task": e.task,
+            "success": e.success,
+            "video": causal_prefix_embeddings(f, "mean")[-1],
+        }
+        for e, f in per_step
+    ]
+    curves = []
+    for task in sorted({r["task"] for r in records}):
+        task_records = [r for r in records if r["task"] == task]
+        successes = [r for r in task_records if r["success"]]
+        if not successes:
+            continue
+        method = PROGRESS_METHODS[cfg.method](cfg)
+        method.fit(successes, load, own_references=True)
+        truths = {e.episode_index: e.ground_truth for e, _ in per_step}
+        for r in task_records:
+            curve = method.score(r, load, None, None)
+            curves.append((task, r["success"], curve, truths[r["episode_index"]]))
+    return curves
 
 
 def encoder_config(
@@ -221,41 +282,53 @@ def encoder_config(
     return encoder
 
 
-def plot_curves(results: dict, truths: dict, path: Path, per_kind: int = 4) -> None:
-    """Sample progress curves, successes and failures, one row per encoder (ground truth dashed)."""
+def plot_curves(
+    results: dict, truths: dict, path: Path, methods: list[str], per_kind: int = 4
+) -> None:
+    """Sample progress curves, one row per encoder and one column per progress construction:
+    successes (blue) and failures (red) on one axis, each with its sim ground truth dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = list(results)
-    fig, axes = plt.subplots(len(names), 2, figsize=(10, 2.6 * len(names)), squeeze=False)
-    for row, name in enumerate(names):
-        result = results[name]
-        for col, success in enumerate((True, False)):
-            ax = axes[row, col]
-            sample = [e for e in result.episodes if e["success"] == success][:per_kind]
-            for k, e in enumerate(sample):
-                colour = f"C{k}"
-                ax.plot(
-                    result.table["progress"][slice(*e["rows"])],
-                    color=colour,
-                    label=f"ep {e['episode_index']}",
-                )
-                if truths[e["episode_index"]] is not None:
-                    ax.plot(truths[e["episode_index"]], color=colour, ls="--", lw=0.8)
-            ax.set_title(
-                f"{name}: {'successes' if success else 'failures'} (dashed: sim ground truth)",
-                fontsize=9,
-            )
+    base = [
+        n for n in results if "@" not in n and all(entry_name(n, m) in results for m in methods)
+    ]
+    fig, axes = plt.subplots(
+        len(base), len(methods), figsize=(5.5 * len(methods), 3.0 * len(base)), squeeze=False
+    )
+    shades = {True: plt.cm.Blues(np.linspace(0.5, 0.95, per_kind)),
+              False: plt.cm.Reds(np.linspace(0.5, 0.95, per_kind))}  # fmt: skip
+    for row, name in enumerate(base):
+        for col, method in enumerate(methods):
+            ax, result = axes[row, col], results[entry_name(name, method)]
+            for success in (True, False):
+                sample = [e for e in result.episodes if e["success"] == success][:per_kind]
+                for k, e in enumerate(sample):
+                    colour = shades[success][k]
+                    kind = "success" if success else "failure"
+                    ax.plot(
+                        result.table["progress"][slice(*e["rows"])],
+                        color=colour,
+                        label=f"{kind} ep {e['episode_index']}",
+                    )
+                    if truths[e["episode_index"]] is not None:
+                        ax.plot(truths[e["episode_index"]], color=colour, ls="--", lw=0.8)
+            ax.set_title(f"{name}, {method} progress (dashed: sim ground truth)", fontsize=9)
             ax.set_ylim(-0.05, 1.05)
             ax.set_xlabel("frame")
-            ax.legend(fontsize=6)
+            ax.legend(fontsize=5, ncol=2)
     fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=90)
     plt.close(fig)
     os.replace(tmp, path)
+
+
+def entry_name(encoder: str, method: str) -> str:
+    """Report key of an encoder entry scored with a progress method (paper: the bare name)."""
+    return encoder if method == "paper" else f"{encoder}@{method}"
 
 
 def markdown_table(report: dict) -> str:
@@ -273,6 +346,9 @@ def markdown_table(report: dict) -> str:
         for aggregation in PERFECT_FEATURE_AGGREGATIONS:
             label = f"perfect features: {features}:{aggregation}"
             lines.append(row(label, reference[aggregation], "-"))
+        for method in report.get("methods", []):
+            if method in reference:
+                lines.append(row(f"perfect features: {features}@{method}", reference[method], "-"))
     return "\n".join(lines) + "\n"
 
 
@@ -321,8 +397,10 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
             "MMD": "biased squared MMD of final progress, successes vs failures, RBF kernel, median-heuristic bandwidth",
             "JSD": f"Jensen-Shannon divergence (nats) of all per-step progress values, successes vs failures, {JSD_BINS} equal bins on [0, 1]",
             "SMD": "(mean_s - mean_f) / pooled std of final progress",
+            "start_gap": "|mean first-step progress of failures - that of successes|",
             "GT_spearman_*": "mean per-episode Spearman(predicted progress, sim ground-truth stage progress)",
         },
+        "methods": list(cfg.methods),
         "seed": cfg.seed,
         "machine": {
             "cpus": os.cpu_count(),
@@ -331,14 +409,21 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
         },
         "encoders": {},
     }
-    report["perfect_features"] = perfect_feature_references(reader, episodes, cfg.progress)
+    for method in cfg.methods:
+        if method not in PROGRESS_METHODS:
+            raise ValueError(f"--methods: {method!r} is not one of {list(PROGRESS_METHODS)}")
+    report["perfect_features"] = perfect_feature_references(
+        reader, episodes, cfg.progress, tuple(cfg.methods)
+    )
     results = {}
-    for name in names:
+    runs = [(n, m) for m in cfg.methods for n in names if m == "paper" or ":" not in n]
+    for encoder_name, method in runs:
+        name = entry_name(encoder_name, method)
         score_cfg = ScoreConfig(
             dataset=DatasetConfig(**{**asdict(cfg.dataset), "episodes": episodes}),
-            encoder=encoder_config(name, cfg, world_model_path),
-            progress=cfg.progress,
-            output_dir=work / f"score_{name.replace(':', '_')}",
+            encoder=encoder_config(encoder_name, cfg, world_model_path),
+            progress=replace(cfg.progress, method=method),
+            output_dir=work / f"score_{name.replace(':', '_').replace('@', '_')}",
             seed=cfg.seed,
         )
         result = score_dataset(score_cfg)
@@ -347,8 +432,11 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
             "metrics": evaluate(result, truths),
             "frames_per_s": result.summary["timings"]["frames_per_s_scoring"],
             "clusters": {t: v["references"] for t, v in result.summary["tasks"].items()},
+            "progress_references": {
+                t: v["progress_references"] for t, v in result.summary["tasks"].items()
+            },
         }
-        if cfg.measure_memory and name == "world_model":
+        if cfg.measure_memory and encoder_name == "world_model":
             half = episodes[: max(1, len(episodes) // 2)]
             entry["memory"] = {
                 "half": measure_scoring(score_cfg, half, work / "mem_half"),
@@ -358,23 +446,11 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
         logger.info(
             "%s: %s", name, {k: round(v, 3) for k, v in entry["metrics"]["average"].items()}
         )
-    if "world_model" in report["encoders"]:
-        wm = report["encoders"]["world_model"]
-        avg = wm["metrics"]["average"]
-        goals = {
-            "SC>=0.99": avg["SC"] >= 0.99,
-            "Mono>=0.98": avg["Mono"] >= 0.98,
-            "GT_spearman_failure>=0.9": avg.get("GT_spearman_failure", float("nan")) >= 0.9,
-            "frames_per_s>=1000": wm["frames_per_s"] >= 1000,
-        }
-        if "pixel" in report["encoders"]:
-            pixel_smd = report["encoders"]["pixel"]["metrics"]["average"]["SMD"]
-            goals["SMD>=10x_pixel"] = avg["SMD"] >= 10 * pixel_smd
-        if "memory" in wm:
-            goals["memory_flat"] = (
-                wm["memory"]["all"]["peak_rss_mb"] <= 1.1 * wm["memory"]["half"]["peak_rss_mb"]
-            )
-        report["goals_met"] = goals
+    report["goals_met"] = {
+        entry_name("world_model", m): goals(report, m)
+        for m in cfg.methods
+        if entry_name("world_model", m) in report["encoders"]
+    }
     report["total_seconds"] = time.perf_counter() - began
     out = Path(cfg.output_dir)
     write_json_atomically(out / "progress.json", report, default=str)
@@ -382,8 +458,34 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
         out / "progress.md",
         f"# Progress Reward Benchmark\n\n`{report['command']}`\n\n" + markdown_table(report),
     )
-    plot_curves(results, truths, out / "progress_curves.png")
+    plot_curves(results, truths, out / "progress_curves.png", list(cfg.methods))
     return report
+
+
+def goals(report: dict, method: str) -> dict[str, bool]:
+    """The progress issue's goals for the world model scored with `method` (the ground truth as
+    the feature with the same construction: the construction itself does not limit failures)."""
+    wm = report["encoders"][entry_name("world_model", method)]
+    avg = wm["metrics"]["average"]
+    nan = float("nan")
+    out = {
+        "start_gap<=0.05": avg.get("start_gap", nan) <= 0.05,
+        "GT_spearman_failure>=0.8": avg.get("GT_spearman_failure", nan) >= 0.8,
+        "SC>=0.99": avg["SC"] >= 0.99,
+        "Mono>=0.95": avg["Mono"] >= 0.95,
+        "frames_per_s>=1000": wm["frames_per_s"] >= 1000,
+    }
+    truth = report.get("perfect_features", {}).get("ground_truth", {})
+    truth = truth.get("mean" if method == "paper" else method)
+    if truth is not None:
+        out["ground_truth_feature_GT_spearman_failure>=0.95"] = (
+            truth.get("GT_spearman_failure", nan) >= 0.95
+        )
+    if "memory" in wm:
+        out["memory_flat"] = (
+            wm["memory"]["all"]["peak_rss_mb"] <= 1.1 * wm["memory"]["half"]["peak_rss_mb"]
+        )
+    return out
 
 
 @parser.wrap()
