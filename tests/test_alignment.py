@@ -57,14 +57,12 @@ def test_alike_starts_start_alike():
     refs = _fitted(successes[:5])
     held_out = [aligned_progress(s, refs.embeddings, refs.bandwidth) for s in successes[5:]]
     failures = [
-        aligned_progress(_route(np.minimum(np.linspace(0, 1, 60), c), rng), *_refs(refs))
+        aligned_progress(
+            _route(np.minimum(np.linspace(0, 1, 60), c), rng), refs.embeddings, refs.bandwidth
+        )
         for c in (0.2, 0.4, 0.6)
     ]
     assert start_gap(held_out, failures) < 0.05
-
-
-def _refs(refs):
-    return refs.embeddings, refs.bandwidth
 
 
 def test_a_success_is_not_aligned_to_itself():

@@ -7,9 +7,10 @@ centre_distance and centre_cluster (each step's nearest success centre of its ta
 progress_sparse, progress_dense; the last two carry the same SRPO progress so LeRobot's RA-BC
 `--sample_weighting.progress_path=DIR/srpo_progress.parquet` works with either head_mode) and
 DIR/srpo_progress.json. The dataset's own files are never modified. Two streaming passes: (1)
-encode every episode once (successes are scored right away; failures' prefix embeddings are
-cached on disk, which also makes an interrupted run resume), (2) cluster each task's successes
-and score the failures against the centres.
+encode every episode once (per-frame features and prefix embeddings cached on disk, which also
+makes an interrupted run resume), (2) per task, cluster the successes and score every episode by
+`--progress.method`: `aligned` (default; successes and failures on one scale along the task's
+successes) or `paper` (the SRPO paper's construction). See docs/progress-model.md.
 """
 
 import sys

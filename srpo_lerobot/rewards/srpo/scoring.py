@@ -82,9 +82,9 @@ class ProgressConfig:
     mode: str = "causal"
     # prefix mode: shortest window encoded (the paper starts from a 10-frame window).
     min_context: int = 10
-    # Failures' progress is alpha * sigmoid(z); successes end at 1.
+    # paper: failures' progress is alpha * sigmoid(z); successes end at 1.
     alpha: float = 0.8
-    # Failure normalisation: sigmoid (training reward) or episode_max (paper's benchmark protocol).
+    # paper: failure normalisation, sigmoid (training reward) or episode_max (the paper's benchmark protocol).
     failure_reward: str = "sigmoid"
     # Ablation "fixed external references": take the success references from this dataset instead.
     reference_root: Path | None = None
