@@ -174,7 +174,7 @@ def test_sim_progress_reward_needs_no_encoder_and_ranks_failures_by_the_sim(chec
     cfg = online_config(checkpoint, tmp_path / "oracle", reward="sim_progress")
     rewards, found = score_rollouts(cfg, graded, encoder=None)
     assert rewards[0] == 1.0 and rewards[2] > rewards[3] > rewards[1] > 0
-    assert found == {"clusters": {"put_apple": 0}, "notes": []}
+    assert found == {"clusters": {"put_apple": 0}, "notes": [], "graded_tasks": ["put_apple"]}
 
 
 def test_bad_input_is_refused_with_a_clear_error(checkpoint, tmp_path):

@@ -25,6 +25,9 @@ class ClusterConfig:
     # dbscan: cluster centres (SRPO); nearest_success: every success is its own centre (paper's
     # "w/o cluster" ablation); mean: one centre, the mean of the task's successes.
     method: str = "dbscan"
+    # DBSCAN's min_samples (--clusters.min_samples): successes a core point needs within eps,
+    # itself included; it also sets the neighbour eps is read from. 2 splits one strategy into
+    # small clusters more readily than 3 or more.
     min_samples: int = 2
     eps_quantile: float = 0.9
 
@@ -80,6 +83,8 @@ def fit_success_clusters(
         raise ValueError(f"Unknown metric {metric!r}; choose one of {METRICS}.")
     if cfg.method not in METHODS:
         raise ValueError(f"Unknown cluster method {cfg.method!r}; choose one of {METHODS}.")
+    if cfg.min_samples < 1:
+        raise ValueError(f"--clusters.min_samples={cfg.min_samples} must be >= 1 (DBSCAN's rule)")
     x = np.asarray(embeddings, dtype=np.float64)
     n = len(x)
     if n == 0:

@@ -12,6 +12,10 @@ the latent distance, i.e. SRPO with a perfect ranking of failures, an upper boun
 sigmoid, even when they all fail the same way and their differences are encoder noise; `batch`
 takes the std of every rollout's distance (successes included), so failures are spread only as
 far as they differ on the scale of the success-failure gap.
+
+`references` (the paper's Fig. 9 ablation) replaces the batch's successes as what the clusters
+are fitted on: fixed external successes (e.g. recorded demonstrations) embedded with the same
+encoder, so failures are graded even in a batch with no success.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ class TrajectoryRewards:
     # Why the rewards are binary although SRPO was asked for (e.g. no success to refer to).
     note: str = ""
     cluster_summary: dict | None = None
+    # Whether the failures got graded rewards (not 0/1): what --keep_failed_groups=auto reads.
+    graded: bool = False
 
 
 def trajectory_rewards(
@@ -49,10 +55,12 @@ def trajectory_rewards(
     metric: str = "l2",
     clusters: ClusterConfig | None = None,
     failure_scale: str = "failures",
+    references: np.ndarray | None = None,
 ) -> TrajectoryRewards:
     """Rewards of one task's rollouts from their video embeddings (N, D) and success flags (N,).
 
-    With no success in the batch nothing can be referred to: the rewards stay binary (noted).
+    The success clusters come from the batch's successes, or from `references` (R, D) when
+    given. With no success to refer to the rewards stay binary (noted).
     """
     if reward not in EMBEDDING_REWARDS:
         raise ValueError(f"Unknown reward {reward!r}; choose one of {EMBEDDING_REWARDS}.")
@@ -65,12 +73,27 @@ def trajectory_rewards(
         )
     if reward == "binary":
         return TrajectoryRewards(success.astype(np.float64), n_clusters=0)
-    if not success.any():
+    if references is not None:
+        references = np.asarray(references, dtype=np.float64)
+        if (
+            references.ndim != 2
+            or references.shape[1] != embeddings.shape[1]
+            or not len(references)
+        ):
+            raise ValueError(
+                f"need one or more reference embeddings of the rollouts' size: references "
+                f"{references.shape}, embeddings {embeddings.shape}"
+            )
+    elif not success.any():
         return TrajectoryRewards(success.astype(np.float64), 0, note=NO_SUCCESS_NOTE)
-    found = fit_success_clusters(embeddings[success], metric, clusters)
+    found = fit_success_clusters(
+        embeddings[success] if references is None else references, metric, clusters
+    )
     to_success = distances(embeddings, found.centres, metric)
     rewards = graded_rewards(to_success, success, alpha, failure_scale)
-    return TrajectoryRewards(rewards, found.n_clusters, cluster_summary=found.summary())
+    return TrajectoryRewards(
+        rewards, found.n_clusters, cluster_summary=found.summary(), graded=not success.all()
+    )
 
 
 def sim_progress_rewards(
@@ -93,7 +116,8 @@ def sim_progress_rewards(
     if not success.any():
         return TrajectoryRewards(success.astype(np.float64), 0, note=NO_SUCCESS_NOTE)
     # -progress is a distance: the less progress, the farther from success
-    return TrajectoryRewards(graded_rewards(-progress, success, alpha, failure_scale), 0)
+    rewards = graded_rewards(-progress, success, alpha, failure_scale)
+    return TrajectoryRewards(rewards, 0, graded=not success.all())
 
 
 def graded_rewards(

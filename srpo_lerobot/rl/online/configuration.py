@@ -16,12 +16,23 @@ from srpo_lerobot.rewards.srpo.trajectory_rewards import (
     REWARDS,
     check_failure_scale,
 )
+from srpo_lerobot.rl.online.groups import check_keep_failed_groups
 from srpo_lerobot.rl.online.grpo import (
     check_loss_mean_flag,
 )
 
 # Flags that may change between a run and its resumption (they do not change the results).
 RESUMABLE_CHANGES = ("rounds", "num_workers", "num_threads", "resume", "keep_rounds")
+# Settings added after runs were stored, with the value that reproduces those runs: a stored run
+# config without one of them ran with this value.
+ADDED_SETTINGS = {
+    "keep_failed_groups": "false",
+    "reference_root": None,
+    "eval_every": 0,
+    "heldout_layouts": 32,
+    "heldout_seed": None,
+    "heldout_temperature": 0.0,
+}
 
 
 @dataclass
@@ -56,6 +67,22 @@ class OnlineConfig:
     filter_groups: bool = True
     min_group_success: float = 0.1
     max_group_success: float = 0.9
+    # Groups below the band (e.g. no success): `auto` keeps them when their failures got graded
+    # rewards (SRPO with a success of their task in the round's batch, or --reference_root),
+    # `true` keeps them always, `false` never (the band alone).
+    keep_failed_groups: str = "auto"
+    # Fixed external success references (the paper's Fig. 9 ablation): a LeRobotDataset folder
+    # whose successful episodes of each task are embedded with the same encoder and clustered in
+    # place of the batch's successes. None: the batch's successes.
+    reference_root: Path | None = None
+    # Held-out measurement: at round 0 and every eval_every rounds (0 = never), one rollout per
+    # held-out layout (drawn apart from the training pool, never trained on) before the round.
+    eval_every: int = 0
+    heldout_layouts: int = 32
+    # Seed of the held-out draw (None = --seed); fix it to compare runs of several seeds.
+    heldout_seed: int | None = None
+    # Held-out rollouts' temperature: 0 decides greedily (argmax tokens).
+    heldout_temperature: float = 0.0
     # Sampling temperature of the rollouts; log-probs and KL use the same temperature.
     temperature: float = 1.6
     clip_low: float = 0.2
@@ -131,6 +158,19 @@ class OnlineConfig:
             raise ValueError(f"--num_workers={self.num_workers} must be >= 0")
         if self.keep_rounds < 0:
             raise ValueError(f"--keep_rounds={self.keep_rounds} must be >= 0 (0 keeps every round)")
+        check_keep_failed_groups(self.keep_failed_groups)
+        if self.reference_root is not None and self.reward != "srpo":
+            raise ValueError(
+                f"--reference_root needs --reward=srpo (references are video embeddings); got "
+                f"--reward={self.reward}"
+            )
+        if self.eval_every < 0 or self.heldout_layouts < 1:
+            raise ValueError(
+                f"need --eval_every >= 0 (0 = no held-out measurement) and --heldout_layouts >= 1, "
+                f"got {self.eval_every} and {self.heldout_layouts}"
+            )
+        if self.heldout_temperature < 0:
+            raise ValueError(f"--heldout_temperature={self.heldout_temperature} must be >= 0")
         if not 0 <= self.min_group_success <= self.max_group_success <= 1:
             raise ValueError(
                 "need 0 <= --min_group_success <= --max_group_success <= 1, got "
@@ -148,4 +188,6 @@ class OnlineConfig:
         out["policy_path"] = str(self.policy.pretrained_path)
         out["encoder"] = {"type": self.encoder.type, **asdict(self.encoder)}
         out["clusters"] = asdict(self.clusters)
+        if self.reference_root is not None:
+            out["reference_root"] = str(self.reference_root)
         return out

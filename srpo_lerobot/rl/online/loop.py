@@ -10,18 +10,20 @@ Each round: (1) G rollouts from each of the round's initial states (the policy d
 of them in one batch, simulation workers step the envs), each with its own video; (2) rewards:
 successes 1.0, failures alpha * sigmoid(z) from their distance to the batch's success clusters
 (the progress model's encoder and clustering; binary for a task with no success that round);
-(3) advantages standardised within each group, groups outside the success band skipped; (4)
+(3) advantages standardised within each group; groups above the success band skipped, groups
+below it kept when their failures were graded (--keep_failed_groups, groups.py); (4)
 --epochs passes of the clipped surrogate (asymmetric clip) + kl_coef * KL to the frozen starting
 policy over the kept rollouts' executed action tokens, each rollout weighing alike
 (--loss_mean); (5) a checkpoint and a log entry
 (OUT/rounds/round_NNNN, the newest --keep_rounds of them kept; OUT/rounds/last; OUT/log.json).
 Round r samples with the policy of round r - 1 and every seed derives from (--seed, round,
-group, sample): a resumed run equals an uninterrupted one.
+group, sample): a resumed run equals an uninterrupted one. With --eval_every=K the policy is
+also measured before rounds 0, K, 2K, ... on held-out layouts (heldout.py), logged as
+`heldout_success`; --reference_root grades failures against a recorded dataset's successes
+(references.py) instead of the batch's.
 """
 
-import json
 import logging
-import shutil
 import time
 from pathlib import Path
 
@@ -39,28 +41,35 @@ from srpo_lerobot.rewards.srpo.trajectory_rewards import (
     sim_progress_rewards,
     trajectory_rewards,
 )
-from srpo_lerobot.rl.online.configuration import RESUMABLE_CHANGES, OnlineConfig
-from srpo_lerobot.rl.online.grpo import (
-    group_advantages,
-    groups_in_success_band,
+from srpo_lerobot.rl.online.configuration import OnlineConfig
+from srpo_lerobot.rl.online.groups import groups_to_update
+from srpo_lerobot.rl.online.grpo import group_advantages
+from srpo_lerobot.rl.online.heldout import (
+    evaluate_heldout,
+    heldout_pools,
+    initial_state_pool,
+    is_evaluated,
+    training_pool,
 )
+from srpo_lerobot.rl.online.references import reference_embeddings
 from srpo_lerobot.rl.online.rollouts import (
     Rollout,
     RolloutPlan,
     collect_rollouts,
     load_policy,
 )
+from srpo_lerobot.rl.online.run_files import (
+    CONFIG_FILE,
+    LOG_FILE,
+    POLICY_DIR,
+    TRAINING_STATE,
+    prepare_output,
+    save_round,
+)
 from srpo_lerobot.rl.online.update import DecisionBatch, update_policy
-from srpo_lerobot.utils.atomic_files import atomic_path, write_json_atomically
+from srpo_lerobot.utils.atomic_files import write_json_atomically
 
 logger = logging.getLogger(__name__)
-
-ROUNDS_DIR = "rounds"
-LAST_LINK = "last"
-POLICY_DIR = "pretrained_model"
-TRAINING_STATE = "training_state.pt"
-LOG_FILE = "log.json"
-CONFIG_FILE = "online_config.json"
 
 
 def env_image_size(policy_config: PreTrainedConfig, default: int) -> int:
@@ -92,10 +101,14 @@ def env_image_size(policy_config: PreTrainedConfig, default: int) -> int:
     return sizes.pop() if sizes else default
 
 
-def initial_state_pool(seed: int, task_index: int, size: int) -> list[int]:
-    """The env seeds (initial layouts) a task's groups start from."""
-    rng = np.random.default_rng([seed, task_index, 0x5EED])
-    return [int(s) for s in rng.integers(0, 2**31 - 1, size=size)]
+__all__ = [
+    "CONFIG_FILE",
+    "LOG_FILE",
+    "initial_state_pool",
+    "plan_round",
+    "run_online",
+    "score_rollouts",
+]
 
 
 def plan_round(cfg: OnlineConfig, tasks: tuple[str, ...], round_index: int) -> list[RolloutPlan]:
@@ -103,7 +116,7 @@ def plan_round(cfg: OnlineConfig, tasks: tuple[str, ...], round_index: int) -> l
     plans = []
     rng = np.random.default_rng([cfg.seed, round_index])
     for task_index, task in enumerate(tasks):
-        pool = cfg.env_seeds or initial_state_pool(cfg.seed, task_index, cfg.initial_states)
+        pool = training_pool(cfg, task_index)
         chosen = rng.choice(len(pool), size=cfg.groups_per_round, replace=False)
         for slot, state in enumerate(sorted(chosen)):
             group = task_index * cfg.groups_per_round + slot
@@ -124,10 +137,16 @@ def plan_round(cfg: OnlineConfig, tasks: tuple[str, ...], round_index: int) -> l
     return plans
 
 
-def score_rollouts(cfg: OnlineConfig, rollouts: list[Rollout], encoder) -> tuple[np.ndarray, dict]:
-    """Rewards (N,) per rollout, one video embedding each; clusters and notes per task."""
+def score_rollouts(
+    cfg: OnlineConfig, rollouts: list[Rollout], encoder, references: dict | None = None
+) -> tuple[np.ndarray, dict]:
+    """Rewards (N,) per rollout, one video embedding each; clusters, notes and graded tasks.
+
+    Each task's failures are graded against the success clusters of all its rollouts in the
+    round (every group of the batch), or of `references[task]` (fixed external references).
+    """
     rewards = np.zeros(len(rollouts))
-    clusters, notes = {}, []
+    clusters, notes, graded = {}, [], []
     for task in sorted({r.plan.task for r in rollouts}):
         members = [i for i, r in enumerate(rollouts) if r.plan.task == task]
         success = np.array([rollouts[i].success for i in members])
@@ -142,79 +161,23 @@ def score_rollouts(cfg: OnlineConfig, rollouts: list[Rollout], encoder) -> tuple
                 embeddings = np.zeros((len(members), 1))
             metric = encoder.metric if encoder else "l2"
             result = trajectory_rewards(
-                embeddings, success, cfg.reward, cfg.alpha, metric, cfg.clusters, cfg.failure_scale
+                embeddings,
+                success,
+                cfg.reward,
+                cfg.alpha,
+                metric,
+                cfg.clusters,
+                cfg.failure_scale,
+                references=references[task] if references else None,
             )
         rewards[members] = result.rewards
         clusters[task] = result.n_clusters
+        if result.graded:
+            graded.append(task)
         if result.note:
             notes.append(f"{task}: {result.note}")
             logger.warning("Round %d, %s: %s", rollouts[0].plan.round, task, result.note)
-    return rewards, {"clusters": clusters, "notes": notes}
-
-
-def save_round(
-    out: Path,
-    round_index: int,
-    policy,
-    preprocessor,
-    postprocessor,
-    optimizer,
-    entry: dict,
-    keep_rounds: int = 0,
-) -> Path:
-    """Write the round's checkpoint and repoint `last` (both atomically), then delete all but
-    the newest `keep_rounds` round checkpoints (0: none)."""
-    rounds = out / ROUNDS_DIR
-    final = rounds / f"round_{round_index:04d}"
-    with atomic_path(final) as tmp:
-        (tmp / POLICY_DIR).mkdir(parents=True)
-        policy.save_pretrained(tmp / POLICY_DIR)
-        preprocessor.save_pretrained(tmp / POLICY_DIR)
-        postprocessor.save_pretrained(tmp / POLICY_DIR)
-        state = {"round": round_index, "optimizer": optimizer.state_dict()}
-        torch.save(state, tmp / TRAINING_STATE)
-        write_json_atomically(tmp / "round.json", entry)
-    with atomic_path(rounds / LAST_LINK) as link:
-        link.symlink_to(final.name)
-    if keep_rounds:
-        for old in sorted(rounds.glob("round_[0-9]*"))[:-keep_rounds]:
-            shutil.rmtree(old)
-    return final
-
-
-def prepare_output(cfg: OnlineConfig) -> tuple[int, list[dict], Path | None]:
-    """Fresh run: refuse an existing run. Resume: check the recipe, return where to go on."""
-    out = Path(cfg.output_dir)
-    stored = out / CONFIG_FILE
-    if not cfg.resume:
-        if stored.exists():
-            raise FileExistsError(
-                f"{out} already holds an srpo-online run; pass --resume=true to continue it or "
-                "choose a new --output_dir"
-            )
-        out.mkdir(parents=True, exist_ok=True)
-        write_json_atomically(stored, cfg.recipe())
-        return 0, [], None
-    if not stored.exists():
-        raise FileNotFoundError(f"--resume=true but {stored} does not exist: nothing to resume")
-    previous = json.loads(stored.read_text())
-    current = json.loads(json.dumps(cfg.recipe()))
-    changed = sorted(
-        k
-        for k in set(previous) | set(current)
-        if k not in RESUMABLE_CHANGES and previous.get(k) != current.get(k)
-    )
-    if changed:
-        raise ValueError(
-            f"--resume=true with different settings than the stored run ({', '.join(changed)}); "
-            f"use the same flags as the run in {out}, or a new --output_dir"
-        )
-    last = out / ROUNDS_DIR / LAST_LINK
-    if not last.exists():
-        return 0, [], None
-    state = torch.load(last.resolve() / TRAINING_STATE, weights_only=False)
-    log = json.loads((out / LOG_FILE).read_text())[: state["round"] + 1]
-    return state["round"] + 1, log, last.resolve()
+    return rewards, {"clusters": clusters, "notes": notes, "graded_tasks": graded}
 
 
 def round_entry(rollouts: list[Rollout], rewards: np.ndarray, kept: np.ndarray) -> dict:
@@ -240,6 +203,10 @@ def round_entry(rollouts: list[Rollout], rewards: np.ndarray, kept: np.ndarray) 
         "rollouts": len(rollouts),
         "groups": len(np.unique(groups)),
         "groups_kept": len(np.unique(groups[kept])),
+        # kept groups without a success: graded failures only (the batch setting's extra signal)
+        "groups_kept_without_success": int(
+            sum(not success[groups == g].any() for g in np.unique(groups[kept]))
+        ),
         "episode_length_mean": float(np.mean([r.length for r in rollouts])),
         "final_sim_progress_mean": float(final_progress.mean()),
         # Does the reward rank failures as the sim's ground-truth progress does, where they ended
@@ -258,9 +225,17 @@ def run_round(
     processors,
     optimizer,
     encoder,
+    references: dict | None = None,
+    heldout: dict | None = None,
 ) -> dict:
-    """One round: rollouts, rewards, advantages, update; returns its log entry (no checkpoint)."""
+    """One round: the held-out measurement when due, rollouts, rewards, advantages, update;
+    returns its log entry (no checkpoint)."""
     preprocessor, postprocessor = processors
+    measured = {}
+    if heldout and is_evaluated(cfg, round_index):
+        measured = evaluate_heldout(
+            cfg, heldout, round_index, sim, policy, preprocessor, postprocessor
+        )
     began = time.perf_counter()
     plans = plan_round(cfg, tasks, round_index)
     rollouts = collect_rollouts(
@@ -269,13 +244,21 @@ def run_round(
     rollout_s = time.perf_counter() - began
 
     began = time.perf_counter()
-    rewards, found = score_rollouts(cfg, rollouts, encoder)
+    rewards, found = score_rollouts(cfg, rollouts, encoder, references)
     success = np.array([r.success for r in rollouts])
     groups = np.array([r.plan.group for r in rollouts])
     advantages = group_advantages(rewards, groups)
     kept = np.ones(len(rollouts), dtype=bool)
     if cfg.filter_groups:
-        kept = groups_in_success_band(success, groups, cfg.min_group_success, cfg.max_group_success)
+        graded = np.array([r.plan.task in found["graded_tasks"] for r in rollouts])
+        kept = groups_to_update(
+            success,
+            groups,
+            graded,
+            cfg.keep_failed_groups,
+            cfg.min_group_success,
+            cfg.max_group_success,
+        )
     reward_s = time.perf_counter() - began
 
     began = time.perf_counter()
@@ -289,14 +272,18 @@ def run_round(
         update["decisions"] = len(decisions)
     else:
         update = {"policy_loss": None, "kl": None, "clip_fraction": None, "decisions": 0}
-        found["notes"].append("no group inside the success band: no update")
+        found["notes"].append("no group kept (success band, --keep_failed_groups): no update")
     update_s = time.perf_counter() - began
+    timings = {"rollout": rollout_s, "reward": reward_s, "update": update_s}
+    if measured:
+        timings["heldout"] = measured.pop("heldout_s")
     return {
         "round": round_index,
+        **measured,
         **round_entry(rollouts, rewards, kept),
         **found,
         **update,
-        "timings_s": {"rollout": rollout_s, "reward": reward_s, "update": update_s},
+        "timings_s": timings,
     }
 
 
@@ -319,6 +306,12 @@ def run_online(cfg: OnlineConfig) -> list[dict]:
             )
         reference.requires_grad_(False)
         encoder = make_encoder(cfg.encoder, seed=cfg.seed) if cfg.reward == "srpo" else None
+        references = None
+        if cfg.reference_root is not None:
+            references = reference_embeddings(
+                cfg.reference_root, tasks, encoder, cfg.video_camera, image_size
+            )
+        heldout = heldout_pools(cfg, tasks) if cfg.eval_every else None
         policy, _, _ = load_policy(resume_from / POLICY_DIR if resume_from else start_path)
         optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=0.0)
         if resume_from:
@@ -343,6 +336,8 @@ def run_online(cfg: OnlineConfig) -> list[dict]:
                 (preprocessor, postprocessor),
                 optimizer,
                 encoder,
+                references,
+                heldout,
             )
             began = time.perf_counter()
             save_round(
