@@ -65,8 +65,8 @@ def test_an_all_failure_group_gets_graded_advantages_only_from_the_batchs_succes
     [
         ("auto", True, [0, 1]),  # SRPO, a success of the task in the batch: keep the failed group
         ("auto", False, [0]),  # binary GRPO (or no success anywhere): skip it, as before
-        ("false", True, [0]),  # the band alone
-        ("true", False, [0, 1]),  # always keep below-band groups
+        ("never", True, [0]),  # the band alone
+        ("always", False, [0, 1]),  # keep every below-band group
     ],
 )
 def test_group_filter_keeps_below_band_groups_by_mode_and_never_all_successes(
@@ -149,7 +149,7 @@ def test_tiny_run_logs_heldout_success_at_round_zero_and_every_k_rounds(checkpoi
 
 
 def test_an_old_run_config_resumes_with_the_settings_it_ran_with(checkpoint, tmp_path):
-    cfg = online_config(checkpoint, tmp_path / "old", keep_failed_groups="false")
+    cfg = online_config(checkpoint, tmp_path / "old", keep_failed_groups="never")
     prepare_output(cfg)
     stored = tmp_path / "old" / CONFIG_FILE
     old = {k: v for k, v in json.loads(stored.read_text()).items() if k not in ADDED_SETTINGS}

@@ -32,7 +32,7 @@ from lerobot.configs import PreTrainedConfig, parser
 from sim_xarm7.recording import plan_episode
 from srpo_lerobot.datasets.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig, fit_world_model
-from srpo_lerobot.rl.online.configuration import OnlineConfig
+from srpo_lerobot.rl.online.configuration import ADDED_SETTINGS, OnlineConfig
 from srpo_lerobot.rl.online.grpo import check_loss_mean_flag
 from srpo_lerobot.rl.online.loop import CONFIG_FILE, LOG_FILE, run_online
 from srpo_lerobot.scripts.bench import run_cli
@@ -271,6 +271,16 @@ def initial_layouts(task: str, seed: int, count: int) -> list[int]:
 EXECUTION_SETTINGS = ("num_workers", "num_threads", "resume", "keep_rounds")
 
 
+def run_settings(online: OnlineConfig) -> dict:
+    """What decides a run's results (its stage key); settings added later are left out at the
+    value the earlier runs had, so those runs are still reused."""
+    return {
+        k: v
+        for k, v in online.recipe().items()
+        if k not in EXECUTION_SETTINGS and not (k in ADDED_SETTINGS and v == ADDED_SETTINGS[k])
+    }
+
+
 def run_method(
     cfg: OnlineBenchConfig,
     task: str,
@@ -303,8 +313,10 @@ def run_method(
         loss_mean=cfg.loss_mean,
         encoder=WorldModelConfig(path=str(encoder) if encoder else None),
         num_workers=cfg.num_workers,
+        # the one-group setting: the success band alone (see online_layouts for the batch one)
+        keep_failed_groups="never",
     )
-    settings = {k: v for k, v in online.recipe().items() if k not in EXECUTION_SETTINGS}
+    settings = run_settings(online)
     stage = Stage(
         f"online_{name}_seed{online_seed}",
         describe("srpo-online", **settings),

@@ -13,6 +13,7 @@ import sys
 BENCHMARKS: dict[str, str] = {
     "progress": "srpo_lerobot.benchmarks.progress",
     "online": "srpo_lerobot.benchmarks.online",
+    "online_layouts": "srpo_lerobot.benchmarks.online_layouts",
     "policy": "srpo_lerobot.benchmarks.policy",
     "regimes": "srpo_lerobot.benchmarks.regimes",
 }

@@ -26,7 +26,7 @@ RESUMABLE_CHANGES = ("rounds", "num_workers", "num_threads", "resume", "keep_rou
 # Settings added after runs were stored, with the value that reproduces those runs: a stored run
 # config without one of them ran with this value.
 ADDED_SETTINGS = {
-    "keep_failed_groups": "false",
+    "keep_failed_groups": "never",
     "reference_root": None,
     "eval_every": 0,
     "heldout_layouts": 32,
@@ -69,7 +69,7 @@ class OnlineConfig:
     max_group_success: float = 0.9
     # Groups below the band (e.g. no success): `auto` keeps them when their failures got graded
     # rewards (SRPO with a success of their task in the round's batch, or --reference_root),
-    # `true` keeps them always, `false` never (the band alone).
+    # `always` keeps them, `never` skips them (the band alone; values that YAML reads as no bool).
     keep_failed_groups: str = "auto"
     # Fixed external success references (the paper's Fig. 9 ablation): a LeRobotDataset folder
     # whose successful episodes of each task are embedded with the same encoder and clustered in

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 # auto: keep a below-band group when its task's failures got graded rewards this round;
-# true: keep every below-band group; false: the band alone (the one-group benchmark's rule).
-KEEP_FAILED_GROUPS = ("auto", "true", "false")
+# always: keep every below-band group; never: the band alone (the one-group benchmark's rule).
+KEEP_FAILED_GROUPS = ("auto", "always", "never")
 
 
 def check_keep_failed_groups(mode: str) -> None:
@@ -32,7 +32,7 @@ def groups_to_update(
 
     `graded` (N,): whether each rollout's reward was graded (its task's failures scored against
     success references, not 0/1). In the band [low, high]: kept; above: skipped; below: kept
-    with `true`, with `auto` when the group's rewards are graded, never with `false`.
+    with `always`, with `auto` when the group's rewards are graded, never with `never`.
     """
     check_keep_failed_groups(keep_failed_groups)
     if not 0 <= low <= high <= 1:
@@ -53,7 +53,7 @@ def groups_to_update(
             continue
         if rate >= low:
             keep[members] = True
-        elif keep_failed_groups == "true":
+        elif keep_failed_groups == "always":
             keep[members] = True
         elif keep_failed_groups == "auto":
             keep[members] = bool(graded[members].all())
