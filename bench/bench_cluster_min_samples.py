@@ -37,15 +37,17 @@ def main() -> None:
     names = [str(n) for n in reader.meta.episodes["task_name"]]
     by_task: dict[str, list[np.ndarray]] = {}
     for ep_idx in reader.indices:
-        episode = reader.read(ep_idx)
-        if episode.success:
-            by_task.setdefault(names[ep_idx], []).append(encoder.clip_embedding(episode.frames))
+        if reader.read(ep_idx, decode=False).success:
+            frames = reader.read(ep_idx).frames
+            by_task.setdefault(names[ep_idx], []).append(encoder.clip_embedding(frames))
     results = {}
     for task, found in sorted(by_task.items()):
         x = np.stack(found)
         results[task] = {"successes": len(x)}
         for m in (int(v) for v in a.min_samples.split(",")):
-            summary = fit_success_clusters(x, encoder.metric, ClusterConfig(min_samples=m)).summary()
+            summary = fit_success_clusters(
+                x, encoder.metric, ClusterConfig(min_samples=m)
+            ).summary()
             results[task][f"min_samples_{m}"] = {
                 k: summary[k] for k in ("n_clusters", "n_noise", "cluster_sizes", "eps")
             }
