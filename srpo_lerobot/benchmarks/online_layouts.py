@@ -83,9 +83,11 @@ class OnlineLayoutsBenchConfig:
     world_model_steps: int = 500
     # Rounds; with eval_every=5, 41 rounds measure the policy after 0, 5, ..., 40 updates.
     rounds: int = 41
-    # M layouts x G rollouts per round (the paper: 64 x 8; see docs/benchmarks/online.md).
+    # M layouts x G rollouts per round (the paper: 64 x 8). 8 x 4 on 2 cores: 8 layouts make a
+    # batch with a success (what grades all-failure groups) likely; 32 rollouts a round took
+    # some 100 s there (docs/benchmarks/online.md), 8 x 8 twice that.
     groups_per_round: int = 8
-    group_size: int = 8
+    group_size: int = 4
     # Training pool per task: the demos' layouts plus new ones, initial_states in all.
     initial_states: int = 64
     heldout_layouts: int = 32
