@@ -268,7 +268,7 @@ def test_filtered_bc_trains_on_successful_episodes_only(dataset_root, tmp_path, 
     ("setup", "message"),
     [
         (lambda root: (root / PROGRESS_FILENAME).unlink(), "srpo-score"),
-        (lambda root: write_progress(root, num_frames=EPISODE_LENGTH), "srpo-score"),
+        (lambda root: write_progress(root, num_frames=EPISODE_LENGTH + 1), "srpo-score"),
     ],
     ids=["missing", "other-dataset"],
 )

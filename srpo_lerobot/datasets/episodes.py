@@ -17,12 +17,43 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
-from lerobot.datasets.video_utils import decode_video_frames_pyav
+
+from srpo_lerobot.datasets.labels import LABELS_FILENAME, EpisodeLabels, resolve_labels
+from srpo_lerobot.datasets.video_decode import decode_frames
 
 logger = logging.getLogger(__name__)
 
 CAMERA_PREFIX = "observation.images."  # LeRobot's image feature namespace
+DEFAULT_CAMERA = "observation.images.front"
 FRAME_COLUMNS = ("index", "episode_index", "frame_index", "timestamp", "task_index")
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot be scored as asked; the message names the problem and the fix."""
+
+
+V21_CONVERT = (
+    "python -m lerobot.scripts.convert_dataset_v21_to_v30 --repo-id=local/{name} --root={root}"
+    " --push-to-hub=false"
+)
+
+
+def resolve_camera(name: str, video_keys: list[str], root: Path) -> str:
+    """A video feature of exactly this name, else `observation.images.<name>` for a bare name;
+    the default name on a dataset with a single camera means that camera."""
+    if name in video_keys:
+        return name
+    if "." not in name and f"{CAMERA_PREFIX}{name}" in video_keys:
+        return f"{CAMERA_PREFIX}{name}"
+    if name == DEFAULT_CAMERA and len(video_keys) == 1:
+        logger.info(
+            "Using the dataset's only camera %r (--dataset.camera to choose)", video_keys[0]
+        )
+        return video_keys[0]
+    raise DatasetError(
+        f"Camera {name!r} is not a video feature of {root}; "
+        f"choose from {video_keys} with --dataset.camera=... (comma-separated for several)"
+    )
 
 
 @dataclass
@@ -35,22 +66,29 @@ class DatasetConfig:
     repo_id: str = "local/dataset"
     # Camera whose video is encoded; several, comma-separated, are stacked on the channel axis
     # (frames (T, H, W, 3 * cameras)), e.g. "observation.images.front,observation.images.wrist".
-    # A bare name ("wrist") means LeRobot's "observation.images.wrist".
-    camera: str = "observation.images.front"
+    # A video feature of exactly this name wins ("image"); else a bare name ("wrist") means
+    # LeRobot's "observation.images.wrist". Left at the default on a one-camera dataset: that camera.
+    camera: str = DEFAULT_CAMERA
     # Per-episode success label: a meta/episodes column, or a bool frame feature (its last frame).
+    # Used when there is no labels file (see --dataset.labels).
     success_key: str = "success"
+    # Labels file written by srpo-label (default: <root>/srpo_labels.json when it exists); it
+    # takes precedence over --dataset.success_key.
+    labels: Path | None = None
+    # Episodes the labels file leaves unlabelled: "exclude" (not scored, not references) or
+    # "failure" (scored as failures).
+    unlabelled: str = "exclude"
     # Optional ground-truth progress frame feature (benchmarks only; missing is fine).
     ground_truth_key: str = "sim.progress"
     # Restrict to these episode indices (None = all).
     episodes: list[int] | None = None
 
     def __post_init__(self) -> None:
-        # one spelling downstream (cache keys, checkpoints): full feature keys
-        self.camera = ",".join(
-            c if "." in c else f"{CAMERA_PREFIX}{c}"
-            for c in (c.strip() for c in self.camera.split(","))
-            if c
-        )
+        self.camera = ",".join(c for c in (c.strip() for c in self.camera.split(",")) if c)
+        if self.unlabelled not in ("exclude", "failure"):
+            raise DatasetError(
+                f"--dataset.unlabelled={self.unlabelled!r} is not one of ['exclude', 'failure']."
+            )
 
     @property
     def cameras(self) -> list[str]:
@@ -75,10 +113,6 @@ class Episode:
         return len(self.index)
 
 
-class DatasetError(ValueError):
-    """A dataset that cannot be scored as asked; the message names the problem and the fix."""
-
-
 def load_metadata(cfg: DatasetConfig) -> LeRobotDatasetMetadata:
     """Open a local dataset's metadata, with errors that say what is missing."""
     if cfg.root is None:
@@ -86,24 +120,33 @@ def load_metadata(cfg: DatasetConfig) -> LeRobotDatasetMetadata:
             "No dataset given: pass --dataset.root=DIR (a LeRobotDataset v3 folder)."
         )
     root = Path(cfg.root)
-    if not (root / "meta" / "info.json").is_file():
-        raise DatasetError(
-            f"{root} is not a LeRobotDataset v3 folder (no meta/info.json); "
-            "pass --dataset.root pointing at the folder that holds meta/, data/ and videos/."
-        )
+    check_codebase_version(root)
     meta = LeRobotDatasetMetadata(cfg.repo_id, root=root)
-    for camera in cfg.cameras or [cfg.camera]:
-        if camera not in meta.video_keys:
-            raise DatasetError(
-                f"Camera {camera!r} is not a video feature of {root}; "
-                f"choose from {meta.video_keys} with --dataset.camera=... (comma-separated for several)"
-            )
+    # one spelling downstream (cache keys, checkpoints): full feature keys
+    cfg.camera = ",".join(resolve_camera(c, meta.video_keys, root) for c in cfg.cameras or [""])
     shapes = {tuple(meta.features[c]["shape"]) for c in cfg.cameras}
     if len(shapes) > 1:
         raise DatasetError(
             f"Cameras {cfg.cameras} have different image shapes {shapes}; stack only equal sizes."
         )
     return meta
+
+
+def check_codebase_version(root: Path) -> None:
+    """A LeRobot v3 folder, or an error naming the fix (v2.1: LeRobot's offline converter)."""
+    info = root / "meta" / "info.json"
+    if not info.is_file():
+        raise DatasetError(
+            f"{root} is not a LeRobotDataset v3 folder (no meta/info.json); "
+            "pass --dataset.root pointing at the folder that holds meta/, data/ and videos/."
+        )
+    version = str(json.loads(info.read_text()).get("codebase_version", "unknown"))
+    if version.startswith("v2"):
+        command = V21_CONVERT.format(name=root.name, root=root)
+        raise DatasetError(
+            f"{root} is a LeRobot {version} dataset; srpo-lerobot reads v3.0. Convert it with "
+            f"LeRobot's converter (offline, in place; the original is kept as {root}_old): {command}"
+        )
 
 
 def dataset_fingerprint(meta: LeRobotDatasetMetadata) -> str:
@@ -124,9 +167,11 @@ def _success_labels(meta: LeRobotDatasetMetadata, cfg: DatasetConfig) -> np.ndar
     candidates = [k for k in meta.features if "success" in k]
     candidates += [k for k in meta.episodes.column_names if "success" in k]
     raise DatasetError(
-        f"No success label {cfg.success_key!r} in {meta.root}: it is neither a meta/episodes column "
-        f"nor a frame feature. Point --dataset.success_key at the label "
-        f"(candidates found: {candidates or 'none'})."
+        f"No success labels for {meta.root}: no {LABELS_FILENAME} beside it, and "
+        f"{cfg.success_key!r} is neither a meta/episodes column nor a frame feature. Label the "
+        f"episodes with `srpo-label --dataset.root={meta.root} --success=[...] --failure=[...]` "
+        f"(or --csv, --from_feature, --review=true), or point --dataset.success_key at a label "
+        f"column (candidates found: {candidates or 'none'})."
     )
 
 
@@ -145,14 +190,26 @@ def episode_indices(meta: LeRobotDatasetMetadata, cfg: DatasetConfig) -> list[in
 class EpisodeReader:
     """Iterates episodes, holding one data parquet file and one episode's video in memory."""
 
-    def __init__(self, cfg: DatasetConfig, require_labels: bool = True):
+    def __init__(
+        self,
+        cfg: DatasetConfig,
+        require_labels: bool = True,
+        image_size: int | None = None,
+    ):
         self.cfg = cfg
         self.meta = load_metadata(cfg)
         self.root = Path(self.meta.root)
+        # frames are resized to image_size x image_size while decoding (None / 0: native size)
+        self.image_size = image_size or None
         self.labelled = True
+        self.episode_labels: EpisodeLabels | None = None
         try:
-            self.success = _success_labels(self.meta, cfg)
-        except DatasetError:
+            self.episode_labels = resolve_labels(self.meta, cfg)
+            if self.episode_labels is not None:
+                self.success = self.episode_labels.success
+            else:
+                self.success = _success_labels(self.meta, cfg)
+        except (DatasetError, ValueError):
             if require_labels:
                 raise
             self.labelled, self.success = False, np.zeros(self.meta.total_episodes, dtype=bool)
@@ -171,7 +228,11 @@ class EpisodeReader:
 
     @property
     def indices(self) -> list[int]:
-        return episode_indices(self.meta, self.cfg)
+        """The episodes asked for; with a labels file, less those it leaves out (unlabelled)."""
+        indices = episode_indices(self.meta, self.cfg)
+        if self.labelled and self.episode_labels is not None:
+            indices = self.episode_labels.keep(indices)
+        return indices
 
     def _episode_table(self, ep_idx: int) -> dict[str, np.ndarray]:
         path = self.root / self.meta.get_data_file_path(ep_idx)
@@ -218,28 +279,29 @@ class EpisodeReader:
 
     @property
     def frame_shape(self) -> tuple[int, int, int]:
-        """Shape of one decoded frame: (H, W, 3 * number of cameras)."""
+        """Shape of one decoded frame: (H, W, 3 * number of cameras), after any resize."""
         height, width, channels = self.meta.features[self.cfg.cameras[0]]["shape"]
+        if self.image_size:
+            height = width = self.image_size
         return int(height), int(width), int(channels) * len(self.cfg.cameras)
 
     def _decode(self, ep_idx: int, timestamps: np.ndarray) -> np.ndarray:
-        frames = [self._decode_camera(ep_idx, camera, timestamps) for camera in self.cfg.cameras]
+        frames = [self.decode_camera(ep_idx, camera, timestamps) for camera in self.cfg.cameras]
         return frames[0] if len(frames) == 1 else np.concatenate(frames, axis=-1)
 
-    def _decode_camera(self, ep_idx: int, key: str, timestamps: np.ndarray) -> np.ndarray:
+    def decode_camera(self, ep_idx: int, key: str, timestamps: np.ndarray) -> np.ndarray:
+        """uint8 (T, H, W, 3) frames of camera `key` at the episode's `timestamps` (seconds)."""
         ep = self.meta.episodes[ep_idx]
         path = self.root / self.meta.get_video_file_path(ep_idx, key)
         if not path.is_file():
             raise DatasetError(f"Episode {ep_idx}: video {path} for {key} is missing.")
         start = float(ep[f"videos/{key}/from_timestamp"])
-        query = [start + float(t) for t in timestamps]
+        query = start + np.asarray(timestamps, dtype=np.float64)
+        size = (self.image_size, self.image_size) if self.image_size else None
         try:
-            frames = decode_video_frames_pyav(
-                path, query, tolerance_s=0.5 / self.meta.fps, return_uint8=True
-            )
+            return decode_frames(path, query, tolerance_s=0.5 / self.meta.fps, size=size)
         except Exception as err:  # PyAV raises several types for corrupt files
             raise DatasetError(f"Episode {ep_idx}: cannot decode {path} ({key}): {err}") from err
-        return frames.permute(0, 2, 3, 1).numpy()
 
     def __iter__(self) -> Iterator[Episode]:
         for ep_idx in self.indices:

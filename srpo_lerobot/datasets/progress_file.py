@@ -3,6 +3,7 @@ reader that checks it describes the dataset it is used with (train, viz, benchma
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,8 @@ PROGRESS_COLUMNS = (
     "progress_sparse",
     "progress_dense",
 )
+logger = logging.getLogger(__name__)
+
 SCORE_HINT = "run `srpo-score --dataset.root={root}` on this dataset to (re)write it"
 
 
@@ -38,7 +41,11 @@ def dataset_frames(meta: LeRobotDatasetMetadata) -> tuple[np.ndarray, np.ndarray
 
 
 def load_progress(path: Path, meta: LeRobotDatasetMetadata) -> pd.DataFrame:
-    """Read `srpo_progress.parquet`, sorted by `index`, after checking it matches the dataset."""
+    """Read `srpo_progress.parquet`, sorted by `index`, after checking it matches the dataset.
+
+    A file that scores some whole episodes (`srpo-score --dataset.episodes=[...]`, or labels
+    that leave episodes out) is accepted: callers use `scored_episodes` to stay within it.
+    """
     hint = SCORE_HINT.format(root=meta.root)
     if not path.is_file():
         raise ProgressFileError(f"No progress file at {path}: {hint}.")
@@ -48,10 +55,12 @@ def load_progress(path: Path, meta: LeRobotDatasetMetadata) -> pd.DataFrame:
         raise ProgressFileError(f"{path} lacks columns {missing}: {hint}.")
     progress = progress.sort_values("index", kind="stable").reset_index(drop=True)
     index, episode_index = dataset_frames(meta)
+    scored = np.isin(episode_index, progress["episode_index"].unique())
+    index, episode_index = index[scored], episode_index[scored]
     if len(progress) != len(index):
         raise ProgressFileError(
             f"{path} has {len(progress)} rows but the dataset at {meta.root} has {len(index)} "
-            f"frames: it was scored on another dataset; {hint}."
+            f"frames in the episodes it scores: it was scored on another dataset; {hint}."
         )
     if not (
         np.array_equal(progress["index"].to_numpy(), index)
@@ -64,3 +73,15 @@ def load_progress(path: Path, meta: LeRobotDatasetMetadata) -> pd.DataFrame:
     if not np.isfinite(progress["advantage"].to_numpy()).all():
         raise ProgressFileError(f"{path} has non-finite advantages: {hint}.")
     return progress
+
+
+def scored_episodes(progress: pd.DataFrame, meta: LeRobotDatasetMetadata) -> list[int] | None:
+    """The episodes a progress file scores, or None when it scores them all (said in the log)."""
+    scored = sorted(int(e) for e in progress["episode_index"].unique())
+    if len(scored) == meta.total_episodes:
+        return None
+    logger.info(
+        "The progress file scores %d of the %d episodes of %s: only those are used.",
+        len(scored), meta.total_episodes, meta.root,
+    )  # fmt: skip
+    return scored

@@ -50,7 +50,9 @@ def main(cfg: FitEncoderConfig) -> None:
     stop_on_sigterm()
     try:
         out = output_folder(cfg)
-        reader = EpisodeReader(cfg.dataset, require_labels=False)
+        reader = EpisodeReader(
+            cfg.dataset, require_labels=False, image_size=cfg.world_model.image_size
+        )
     except (DatasetError, ValueError) as err:
         print(f"srpo-fit-encoder: error: {err}", file=sys.stderr)
         sys.exit(2)

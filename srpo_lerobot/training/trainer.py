@@ -50,11 +50,19 @@ from lerobot.utils.random_utils import set_seed
 from lerobot.utils.utils import cycle, init_logging
 from tqdm import tqdm
 
-from srpo_lerobot.datasets.frames import (
-    use_policy_frames_reader,
+from srpo_lerobot.datasets.progress_file import (
+    PROGRESS_FILENAME,
+    dataset_frames,
+    load_progress,
+    scored_episodes,
 )
-from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, dataset_frames
 from srpo_lerobot.training.per_sample_loss import PerSampleLossModel, get_per_sample_loss
+from srpo_lerobot.training.renamed_features import (
+    check_rename_map,
+    install_frames_reader,
+    make_renamed_dataset,
+    renamed_metadata,
+)
 from srpo_lerobot.training.weighting import (
     AWRConfig,
     IndexedWeights,
@@ -136,7 +144,11 @@ class SRPOTrainConfig(TrainPipelineConfig):
             )
         if self.policy is not None:
             self.policy.push_to_hub = False  # nothing is uploaded (LeRobot's default is True)
+        # LeRobot allows --rename_map for pretrained policies only; srpo-train renames the
+        # dataset's keys instead (training.renamed_features), which works for fresh ones too
+        rename_map, self.rename_map = self.rename_map, {}
         super().validate()
+        self.rename_map = rename_map
         if self.dataset.root is None:
             raise ValueError("--dataset.root is required: the folder of a LeRobotDataset (v3)")
         if not (Path(self.dataset.root) / "meta" / "info.json").is_file():
@@ -237,10 +249,17 @@ def train(cfg: SRPOTrainConfig) -> Path:
     if weighting.successes_only:
         wanted = set(cfg.dataset.episodes or meta.episodes["episode_index"])
         cfg.dataset.episodes = sorted(wanted & set(success_episodes(meta)))
-    select_input_features(cfg, meta)
-    dataset = make_dataset(cfg)
+    if weighting.reads_progress:
+        scored = scored_episodes(load_progress(Path(cfg.progress_path), meta), meta)
+        if scored is not None:  # a progress file for some episodes: train on those
+            wanted = set(cfg.dataset.episodes or meta.episodes["episode_index"])
+            cfg.dataset.episodes = sorted(wanted & set(scored))
+    if cfg.rename_map:
+        check_rename_map(cfg.rename_map, meta)
+    select_input_features(cfg, renamed_metadata(meta, cfg.rename_map))
+    dataset = make_renamed_dataset(cfg, cfg.rename_map) if cfg.rename_map else make_dataset(cfg)
     policy = make_policy(cfg.policy, ds_meta=dataset.meta)
-    use_policy_frames_reader(dataset, policy.config)
+    install_frames_reader(dataset, policy.config, cfg.rename_map)
     preprocessor, postprocessor = make_processors(cfg, dataset, device)
     optimizer, lr_scheduler = make_optimizer_and_scheduler(cfg, policy)
     weighter = weighting.make(

@@ -21,6 +21,7 @@ from lerobot.datasets import EpisodeAwareSampler, LeRobotDatasetMetadata
 from lerobot.utils.sample_weighting import SampleWeighter
 
 from srpo_lerobot.datasets.episodes import read_frame_columns
+from srpo_lerobot.datasets.labels import LABELS_FILENAME, labels_path, read_labels
 from srpo_lerobot.datasets.progress_file import dataset_frames, load_progress
 
 
@@ -79,18 +80,24 @@ class WeightingContext:
     rabc: RABCConfig
 
 
-def success_episodes(meta: LeRobotDatasetMetadata) -> list[int]:
-    """Episodes whose per-episode `success` metadata is true (as written by srpo-record)."""
-    if "success" not in meta.episodes.column_names:
+def success_episodes(meta: LeRobotDatasetMetadata, labels: Path | None = None) -> list[int]:
+    """Successful episodes: from the srpo-label file (`labels`, default `<root>/srpo_labels.json`)
+    when there is one, else the per-episode `success` metadata srpo-record writes."""
+    path = labels_path(meta.root, labels)
+    if path.is_file():
+        entries = read_labels(path, meta)
+        episodes = sorted(ep for ep, entry in entries.items() if entry["success"])
+    elif "success" not in meta.episodes.column_names:
         raise ValueError(
-            f"The dataset at {meta.root} has no per-episode `success` column in meta/episodes; "
-            "record it with srpo-record, or use --weighting=bc."
+            f"The dataset at {meta.root} has no per-episode `success` column in meta/episodes "
+            f"and no {LABELS_FILENAME}; label it with srpo-label, or use --weighting=bc."
         )
-    episodes = [
-        int(ep)
-        for ep, ok in zip(meta.episodes["episode_index"], meta.episodes["success"], strict=True)
-        if ok
-    ]
+    else:
+        episodes = [
+            int(ep)
+            for ep, ok in zip(meta.episodes["episode_index"], meta.episodes["success"], strict=True)
+            if ok
+        ]
     if not episodes:
         raise ValueError(f"The dataset at {meta.root} has no successful episode for filtered_bc.")
     return episodes
@@ -274,9 +281,12 @@ def awr_frame_weights(
                 f"--weighting=awr_state needs an `{STATE_FEATURES[0]}` feature, which the dataset "
                 f"at {meta.root} lacks; use --weighting=awr."
             )
+        # the frames the progress file scores (all, or some whole episodes), sorted by `index`
+        all_frames = np.sort(dataset_frames(meta)[0])
+        rows = np.searchsorted(all_frames, progress["index"].to_numpy())
         partition = state_partition(
             unclipped,
-            state_features(meta),
+            state_features(meta)[rows],
             progress["episode_index"].to_numpy(),
             awr.state_neighbours,
         )
@@ -324,14 +334,16 @@ class Weighting:
     make: Callable[[WeightingContext], SampleWeighter]
     successes_only: bool = False
     fixed_per_frame: bool = True
+    # Reads the progress file (then trains on the episodes it scores only).
+    reads_progress: bool = True
 
 
 WEIGHTINGS: dict[str, Weighting] = {
     "awr": Weighting(make_awr),
     "awr_state": Weighting(make_awr_state),
     "awr_trajectory": Weighting(make_awr_trajectory),
-    "bc": Weighting(make_uniform),
-    "filtered_bc": Weighting(make_uniform, successes_only=True),
+    "bc": Weighting(make_uniform, reads_progress=False),
+    "filtered_bc": Weighting(make_uniform, successes_only=True, reads_progress=False),
     "rabc": Weighting(make_rabc, fixed_per_frame=False),  # weights from each batch's chunks
 }
 

@@ -29,7 +29,7 @@ from srpo_lerobot.datasets.episodes import (
     EpisodeReader,
     episode_indices,
 )
-from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, load_progress
+from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, load_progress, scored_episodes
 from srpo_lerobot.training.weighting import AWRConfig, awr_weights
 from srpo_lerobot.viz.plots import (
     FAILURE_COLOUR,
@@ -49,6 +49,9 @@ CENTRE_COLUMNS = ("centre_distance", "centre_cluster")
 @dataclass
 class VizConfig:
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    # Progress file to show (default: <dataset.root>/srpo_progress.parquet; srpo-score
+    # --output_dir=OUT writes OUT/srpo_progress.parquet).
+    progress_path: Path | None = None
     # Episodes to show frame by frame; default: a seeded sample of successes and failures per task.
     episodes: list[int] | None = None
     # Episodes sampled per task and outcome when --episodes is not given.
@@ -71,10 +74,10 @@ def _slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_") or "task"
 
 
-def episode_table(reader: EpisodeReader) -> pd.DataFrame:
-    """One row per episode: index, task, success, length (no video decoded)."""
+def episode_table(reader: EpisodeReader, episodes: list[int] | None = None) -> pd.DataFrame:
+    """One row per episode (all, or `episodes`): index, task, success, length (no video decoded)."""
     rows = []
-    for ep in episode_indices(reader.meta, replace(reader.cfg, episodes=None)):
+    for ep in episode_indices(reader.meta, replace(reader.cfg, episodes=episodes)):
         episode = reader.read(ep, decode=False)
         rows.append(
             {
@@ -243,13 +246,20 @@ def visualize(cfg: VizConfig) -> dict:
     """Build the recording (and plots) for `cfg`; returns where everything went."""
     reader = EpisodeReader(cfg.dataset)
     meta = reader.meta
-    progress = load_progress(Path(meta.root) / PROGRESS_FILENAME, meta)
-    episodes = episode_table(reader)
-    shown = (
-        episode_indices(meta, replace(cfg.dataset, episodes=cfg.episodes))
-        if cfg.episodes is not None
-        else sample_episodes(episodes, cfg.sample_per_class, cfg.seed)
-    )
+    progress = load_progress(cfg.progress_path or Path(meta.root) / PROGRESS_FILENAME, meta)
+    scored = scored_episodes(progress, meta)
+    episodes = episode_table(reader, scored)
+    if cfg.episodes is not None:
+        shown = episode_indices(meta, replace(cfg.dataset, episodes=cfg.episodes))
+        unscored = sorted(set(shown) - set(episodes["episode_index"]))
+        if unscored:
+            raise ValueError(
+                f"--episodes {unscored} are not in the progress file (it scores "
+                f"{len(episodes)} of {meta.total_episodes} episodes): score them with srpo-score "
+                "or pick scored ones"
+            )
+    else:
+        shown = sample_episodes(episodes, cfg.sample_per_class, cfg.seed)
     weights = awr_weights(progress["advantage"].to_numpy(), cfg.awr.beta, cfg.awr.max_weight)
     cameras = list(meta.video_keys)
     readers = {camera: EpisodeReader(replace(cfg.dataset, camera=camera)) for camera in cameras}

@@ -16,7 +16,7 @@ import hashlib
 import logging
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +52,7 @@ from srpo_lerobot.utils.atomic_files import atomic_path, write_json_atomically
 logger = logging.getLogger(__name__)
 
 SUMMARY_FILE = "srpo_progress.json"
+WORLD_MODEL_DIR = "srpo_world_model"
 CACHE_DIR = ".srpo_cache"
 # Failures' prefix embeddings wider than this are recomputed in pass 2 rather than cached
 # (the pixel baseline's 27k-wide frames would need GBs of disk).
@@ -222,10 +223,14 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
     """Score every frame of `cfg.dataset`; writes nothing (see `write_outputs`)."""
     cfg.validate()
     began = time.perf_counter()
-    reader = EpisodeReader(cfg.dataset)
+    reader = EpisodeReader(cfg.dataset, image_size=cfg.encoder.image_size)
     out_dir = Path(cfg.output_dir or reader.root)
+    encoder_cfg = cfg.encoder
+    if cfg.output_dir is not None and getattr(encoder_cfg, "save_to", "") is None:
+        # a world model fitted here goes with the other outputs, not into the dataset folder
+        encoder_cfg = replace(encoder_cfg, save_to=str(out_dir / WORLD_MODEL_DIR))
     fit_began = time.perf_counter()
-    encoder = make_encoder(cfg.encoder, reader=reader, seed=cfg.seed)
+    encoder = make_encoder(encoder_cfg, reader=reader, seed=cfg.seed)
     fit_seconds = time.perf_counter() - fit_began
 
     encode_began = time.perf_counter()
@@ -236,7 +241,8 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
         ref_reader = EpisodeReader(
             DatasetConfig(
                 **{**asdict(cfg.dataset), "root": cfg.progress.reference_root, "episodes": None}
-            )
+            ),
+            image_size=cfg.encoder.image_size,
         )
         ref_cache = out_dir / CACHE_DIR / ("ref_" + _cache_key(ref_reader, encoder, cfg.progress))
         ref_records, _ = _encode_pass(
@@ -336,7 +342,11 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
             "root": str(reader.root),
             "fingerprint": dataset_fingerprint(reader.meta),
             "camera": cfg.dataset.camera,
+            "image_size": reader.image_size,
             "success_key": cfg.dataset.success_key,
+            "labels": reader.episode_labels.summary() if reader.episode_labels else None,
+            "scored_episodes": len(episodes),
+            "total_episodes": int(reader.meta.total_episodes),
         },
         "encoder": encoder.describe(),
         "progress": {

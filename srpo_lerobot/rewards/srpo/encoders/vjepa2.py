@@ -32,6 +32,8 @@ class VJEPA2Config(EncoderConfig):
     batch_size: int = 4
     # fp16 autocast (GPU only; CPU runs in fp32).
     fp16: bool = True
+    # Native frames: the paper's own resize and crop (preprocess) apply.
+    image_size: int = 0
 
 
 @register_encoder("vjepa2", VJEPA2Config)

@@ -34,6 +34,7 @@ logger = logging.getLogger(__name__)
 CHECKPOINT_WEIGHTS = "model.safetensors"
 CHECKPOINT_CONFIG = "config.json"
 PARTIAL_STATE = "training_state.pt"
+FRAMES_FILE = ".frames.npy"  # the fit's decoded (resized) frames, inside the checkpoint folder
 
 
 @dataclass
@@ -80,7 +81,8 @@ def vicreg_terms(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 def collect_frames(
     reader: EpisodeReader, stride: int, workdir: Path
 ) -> tuple[np.memmap, np.ndarray]:
-    """Decode every episode once into an on-disk uint8 array; returns it and episode start offsets."""
+    """Decode every episode once into an on-disk uint8 array of the reader's (resized) frames;
+    returns it and episode start offsets. Its size is what the fit holds on disk at most."""
     lengths = {
         int(i): int(n)
         for i, n in zip(
@@ -89,8 +91,13 @@ def collect_frames(
     }
     indices = reader.indices
     kept = [len(range(0, lengths[i], stride)) for i in indices]
+    shape = (sum(kept), *reader.frame_shape)
+    logger.info(
+        "world model: %d frames of %s -> %s (%.1f MB, removed after the fit)",
+        shape[0], shape[1:], workdir / FRAMES_FILE, np.prod(shape) / 1e6,
+    )  # fmt: skip
     frames = np.lib.format.open_memmap(
-        workdir / "frames.npy", mode="w+", dtype=np.uint8, shape=(sum(kept), *reader.frame_shape)
+        workdir / FRAMES_FILE, mode="w+", dtype=np.uint8, shape=shape
     )
     starts = np.concatenate([[0], np.cumsum(kept)]).astype(np.int64)
     for n, ep_idx in enumerate(tqdm(indices, desc="world model: decoding episodes", unit="ep")):
@@ -147,8 +154,10 @@ def fit_world_model(
             start_step, losses = state["step"], state["losses"]
             logger.info("Resuming world-model fit at step %d", start_step)
     began = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="srpo_wm_") as workdir:
+    # the frames live beside the checkpoint (not in /tmp, often small): the user chose that disk
+    with tempfile.TemporaryDirectory(prefix=".srpo_wm_", dir=save_to) as workdir:
         frames, starts = collect_frames(reader, cfg.frame_stride, Path(workdir))
+        frames_bytes = (Path(workdir) / FRAMES_FILE).stat().st_size
         lengths = np.diff(starts)
         weights = lengths / lengths.sum()
         bar = tqdm(
@@ -209,6 +218,7 @@ def fit_world_model(
         "image_shape": list(reader.frame_shape),
         "episodes": len(reader.indices),
         "fit_seconds": time.perf_counter() - began,
+        "frames_file_bytes": int(frames_bytes),
         "final_losses": {
             "prediction": losses[-1][0],
             "variance": losses[-1][1],
@@ -309,4 +319,5 @@ class WorldModelEncoder(FrameCNNEncoder):
             "weights_sha256": self.weights_sha256,
             "fitted_on": self.record["dataset_fingerprint"],
             "fit_seconds": self.record["fit_seconds"],
+            "frames_file_bytes": self.record.get("frames_file_bytes"),
         }
