@@ -151,6 +151,16 @@ class EpisodeRecord:
         return len(self.frames["action"])
 
 
+def environment_state_names(env_state_dim: int) -> list[str]:
+    """Names of the env-state layout (XArm7Env.environment_state_values): the TCP position, then
+    each task keypoint minus the TCP, zero-padded to a fixed width so that one policy reads every
+    task; a task with fewer keypoints leaves the later `keypoint*` dimensions at 0."""
+    names = ["tcp.x", "tcp.y", "tcp.z"]
+    keypoints = (env_state_dim - 3) // 3
+    names += [f"keypoint{k}.d{axis}" for k in range(keypoints) for axis in "xyz"]
+    return names + [f"pad.{i}" for i in range(env_state_dim - len(names))]
+
+
 def dataset_features(image_size: int, env_state_dim: int) -> dict[str, dict]:
     """LeRobotDataset feature spec for recorded sim episodes (docs/CONTRACTS.md, Dataset)."""
     image = {
@@ -164,7 +174,7 @@ def dataset_features(image_size: int, env_state_dim: int) -> dict[str, dict]:
         "observation.environment_state": {
             "dtype": "float32",
             "shape": (env_state_dim,),
-            "names": None,
+            "names": environment_state_names(env_state_dim),
         },
         "action": {"dtype": "float32", "shape": (8,), "names": STATE_NAMES},
         "next.success": {"dtype": "bool", "shape": (1,), "names": None},

@@ -12,6 +12,7 @@ have something to tell apart.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import shutil
 from pathlib import Path
@@ -31,23 +32,37 @@ def is_success(episode: int) -> bool:
     return episode % 2 == 0
 
 
-def render_frame(episode: int, t: int, length: int, height: int = HEIGHT, width: int = WIDTH):
-    """uint8 (H, W, 3): a textured background and a disk on its way to the goal corner."""
-    rng = np.random.default_rng(episode)
-    reach = 1.0 if is_success(episode) else 0.45 + 0.1 * rng.random()
-    s = min(t / max(length - 1, 1), 1.0) * reach
-    y0, x0 = 0.2 + 0.1 * rng.random(), 0.15 + 0.1 * rng.random()
-    cy, cx = (y0 + s * (0.75 - y0)) * height, (x0 + s * (0.8 - x0)) * width
+@functools.lru_cache(maxsize=4)
+def _background(height: int, width: int) -> np.ndarray:
     ys = np.arange(height, dtype=np.float32)[:, None]
     xs = np.arange(width, dtype=np.float32)[None, :]
     frame = np.empty((height, width, 3), dtype=np.uint8)
     frame[..., 0] = (60 + 40 * np.sin(xs / 37.0) + 0 * ys).astype(np.uint8)
     frame[..., 1] = (80 + 30 * np.cos(ys / 23.0) + 0 * xs).astype(np.uint8)
     frame[..., 2] = 90
-    disk = (ys - cy) ** 2 + (xs - cx) ** 2 < (0.08 * height) ** 2
-    frame[disk] = (230, 200, 40)
-    goal = (ys - 0.75 * height) ** 2 + (xs - 0.8 * width) ** 2 < (0.03 * height) ** 2
-    frame[goal] = (40, 220, 90)
+    _disk(frame, 0.75 * height, 0.8 * width, 0.03 * height, (40, 220, 90))  # the goal
+    return frame
+
+
+def _disk(frame: np.ndarray, cy: float, cx: float, radius: float, colour) -> None:
+    """Paint a disk in place, touching only its bounding box."""
+    height, width = frame.shape[:2]
+    y0, y1 = max(int(cy - radius), 0), min(int(cy + radius) + 1, height)
+    x0, x1 = max(int(cx - radius), 0), min(int(cx + radius) + 1, width)
+    ys = np.arange(y0, y1, dtype=np.float32)[:, None]
+    xs = np.arange(x0, x1, dtype=np.float32)[None, :]
+    frame[y0:y1, x0:x1][(ys - cy) ** 2 + (xs - cx) ** 2 < radius**2] = colour
+
+
+def render_frame(episode: int, t: int, length: int, height: int = HEIGHT, width: int = WIDTH):
+    """uint8 (H, W, 3): a textured background and a disk on its way to the goal."""
+    rng = np.random.default_rng(episode)
+    reach = 1.0 if is_success(episode) else 0.45 + 0.1 * rng.random()
+    s = min(t / max(length - 1, 1), 1.0) * reach
+    y0, x0 = 0.2 + 0.1 * rng.random(), 0.15 + 0.1 * rng.random()
+    cy, cx = (y0 + s * (0.75 - y0)) * height, (x0 + s * (0.8 - x0)) * width
+    frame = _background(height, width).copy()
+    _disk(frame, cy, cx, 0.08 * height, (230, 200, 40))
     return frame
 
 
@@ -100,6 +115,7 @@ def write_real_dataset(
         use_videos=True,
         video_backend="pyav",
         rgb_encoder=RGBEncoderConfig(vcodec="h264", g=2, crf=30),
+        streaming_encoding=True,  # frames go straight to the encoder (no PNG per frame)
     )
     for ep in range(episodes):
         for t in range(frames):

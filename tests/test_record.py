@@ -97,6 +97,23 @@ def test_dataset_loads_and_yields_action_chunks(recorded):
     assert ((progress >= 0) & (progress <= 1)).all()
 
 
+def test_finished_dataset_has_a_card_named_features_and_no_lock(recorded):
+    """Runs before the tests that reopen the recorded dataset (they hold its lock)."""
+    cfg, summary = recorded
+    root = cfg.dataset.root
+    assert not (root / "meta" / ".srpo_record.lock").exists()
+    card = (root / "README.md").read_text()
+    assert f"episodes: {summary['episodes_total']}" in card and "| put_apple |" in card
+    assert f"success rate: {summary['success_rate']:.1%}" in card
+    features = json.loads((root / "meta" / "info.json").read_text())["features"]
+    names = features["observation.environment_state"]["names"]
+    assert len(names) == ENV_STATE_DIM == len(set(names)) and names[:3] == [
+        "tcp.x",
+        "tcp.y",
+        "tcp.z",
+    ]
+
+
 def test_episode_labels_are_the_detector_outcome_and_the_planned_mode(recorded):
     cfg, _ = recorded
     episodes = pd.read_parquet(cfg.dataset.root / "meta/episodes").sort_values("episode_index")

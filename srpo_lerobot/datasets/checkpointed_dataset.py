@@ -219,6 +219,8 @@ class CheckpointedDataset:
         if reopen:
             self._dataset = LeRobotDataset.resume(self.repo_id, root=self.root, **WRITE_OPTIONS)
         else:
+            # the recording is over: release the lock and leave no lock file behind
+            (self.root / LOCK_PATH).unlink(missing_ok=True)
             self._lock.close()
 
     def _add_labels(self, path: Path) -> None:

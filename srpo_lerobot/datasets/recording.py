@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import signal
+import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -31,6 +32,7 @@ from sim_xarm7.recording import (
     validate_mix,
 )
 from sim_xarm7.tasks import ENV_STATE_DIM
+from srpo_lerobot.utils.atomic_files import write_text_atomically
 
 if TYPE_CHECKING:
     from srpo_lerobot.datasets.checkpointed_dataset import CheckpointedDataset
@@ -132,6 +134,54 @@ def open_dataset(cfg: RecordConfig) -> CheckpointedDataset:
     )
 
 
+def write_dataset_card(root: Path, cfg: RecordConfig) -> Path:
+    """README.md in the dataset root: what a reader (or the Hub) needs before using the data."""
+    import pandas as pd
+
+    episodes = pd.concat(
+        pd.read_parquet(
+            p, columns=["episode_index", "length", "success", "expert_mode", "task_name"]
+        )
+        for p in sorted((Path(root) / "meta/episodes").glob("*/*.parquet"))
+    )
+    by_task = episodes.groupby("task_name").agg(
+        episodes=("episode_index", "size"),
+        success_rate=("success", "mean"),
+        frames=("length", "sum"),
+    )
+    modes = episodes.groupby(["expert_mode", "success"]).size().unstack(fill_value=0)
+    lines = [
+        f"# {cfg.dataset.repo_id}",
+        "",
+        "Scripted xArm7 episodes recorded in simulation by `srpo-record` (srpo-lerobot), a",
+        "LeRobotDataset v3.0. Per-episode labels are columns of `meta/episodes`: `success` (the",
+        "env's success detector), `expert_mode` (the scripted behaviour) and `task_name`.",
+        "",
+        f"- episodes: {len(episodes)}, frames: {int(episodes['length'].sum())}, fps: {cfg.fps}",
+        f"- success rate: {episodes['success'].mean():.1%}",
+        f"- cameras: {cfg.image_size}x{cfg.image_size}; seed: {cfg.seed}",
+        f"- command: `{' '.join(['srpo-record', *sys.argv[1:]])}`",
+        "",
+        "| task | episodes | frames | success rate |",
+        "| --- | --- | --- | --- |",
+        *(
+            f"| {task} | {row.episodes} | {row.frames} | {row.success_rate:.1%} |"
+            for task, row in by_task.iterrows()
+        ),
+        "",
+        "| mode | successes | failures |",
+        "| --- | --- | --- |",
+        *(
+            f"| {mode} | {int(row.get(True, 0))} | {int(row.get(False, 0))} |"
+            for mode, row in modes.iterrows()
+        ),
+        "",
+    ]
+    path = Path(root) / "README.md"
+    write_text_atomically(path, "\n".join(lines))
+    return path
+
+
 def record(cfg: RecordConfig) -> dict[str, Any]:
     """Record until the dataset at cfg.dataset.root has cfg.num_episodes episodes; returns a summary."""
     tasks, mix = validate(cfg)
@@ -198,6 +248,7 @@ def record_into(
         writer.commit(reopen=False)  # an interrupted run still keeps every saved episode
     wall = time.perf_counter() - start
     episodes = sum(outcomes.values())
+    write_dataset_card(root, cfg)
     return {
         "root": str(root),
         "episodes_recorded": episodes,
