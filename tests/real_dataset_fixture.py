@@ -116,6 +116,7 @@ def write_real_dataset(
         video_backend="pyav",
         rgb_encoder=RGBEncoderConfig(vcodec="h264", g=2, crf=30),
         streaming_encoding=True,  # frames go straight to the encoder (no PNG per frame)
+        encoder_queue_maxsize=0,  # unbounded: a bounded queue drops frames on busy cores
     )
     for ep in range(episodes):
         for t in range(frames):

@@ -214,8 +214,8 @@ def test_fit_encoder_saves_where_either_flag_says_and_refuses_a_conflict(
 
 
 def test_sigterm_stops_a_fit_like_ctrl_c(reader, tmp_path):
-    """`kill PID` during srpo-fit-encoder: the decoded-frame memmap in TMPDIR (GBs for a large
-    dataset) is removed and the last training state stays for the resumed fit."""
+    """`kill PID` during srpo-fit-encoder: the decoded-frame memmap (in the checkpoint folder, not
+    TMPDIR) is removed and the last training state stays for the resumed fit."""
     temp, out = tmp_path / "tmp", tmp_path / "world_model"
     temp.mkdir()
     process = subprocess.Popen(
@@ -237,9 +237,9 @@ def test_sigterm_stops_a_fit_like_ctrl_c(reader, tmp_path):
         assert process.poll() is None, process.stderr.read()
         assert time.monotonic() < deadline, "the fit wrote no training state"
         time.sleep(0.2)
-    assert any(temp.iterdir())  # the frames being fitted on
+    assert list(out.glob(".srpo_wm_*/.frames.npy"))  # the frames being fitted on
     process.send_signal(signal.SIGTERM)
     stderr = process.communicate(timeout=60)[1]
     assert process.returncode != 0 and "KeyboardInterrupt" in stderr
-    assert not any(temp.iterdir())
+    assert not list(out.glob(".srpo_wm_*")) and not any(temp.iterdir())
     assert (out / "training_state.pt").is_file()

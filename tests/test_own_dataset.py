@@ -95,7 +95,8 @@ def test_camera_key_exact_name_wins_and_unknown_lists_videos(pristine):
     small = EpisodeReader(
         DatasetConfig(root=pristine, camera="image"), require_labels=False, image_size=48
     )
-    assert small.read(1).frames.shape == (FRAMES, 48, 48, 3)
+    for ep in range(EPISODES):  # every frame reached the video (each timestamp decodes)
+        assert small.read(ep).frames.shape == (FRAMES, 48, 48, 3)
     with pytest.raises(DatasetError, match=r"choose from \['image'\]"):
         EpisodeReader(DatasetConfig(root=pristine, camera="wrist"), require_labels=False)
 

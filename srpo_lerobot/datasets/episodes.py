@@ -199,8 +199,10 @@ class EpisodeReader:
         self.cfg = cfg
         self.meta = load_metadata(cfg)
         self.root = Path(self.meta.root)
-        # frames are resized to image_size x image_size while decoding (None / 0: native size)
-        self.image_size = image_size or None
+        # frames larger than image_size are resized to image_size x image_size while decoding
+        # (smaller ones are kept: upscaling adds cost, not information); None / 0: native size
+        height, width = self.meta.features[cfg.cameras[0]]["shape"][:2]
+        self.image_size = image_size if image_size and max(height, width) > image_size else None
         self.labelled = True
         self.episode_labels: EpisodeLabels | None = None
         try:

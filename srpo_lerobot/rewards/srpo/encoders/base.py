@@ -33,8 +33,9 @@ class EncoderConfig(draccus.ChoiceRegistry, abc.ABC):
     # How per-step features become prefix embeddings (progress.AGGREGATIONS: mean, extremes,
     # mean_extremes, last); None: the encoder's own (mean; pixel: last).
     aggregation: str | None = None
-    # Frames are resized to image_size x image_size while decoded, before fitting and scoring
-    # (a real camera's 480x640 would cost 30x the compute for little gain); 0 = native size.
+    # Frames larger than this are resized to image_size x image_size while decoded, before
+    # fitting and scoring (a real camera's 480x640 costs 30x the compute for little gain);
+    # smaller frames are kept as they are; 0 = native size.
     image_size: int = 96
 
     @property
