@@ -21,7 +21,7 @@ import hashlib
 import logging
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +69,7 @@ from srpo_lerobot.utils.locks import exclusive_lock
 logger = logging.getLogger(__name__)
 
 SUMMARY_FILE = "srpo_progress.json"
+WORLD_MODEL_DIR = "srpo_world_model"
 CACHE_DIR = ".srpo_cache"
 CACHE_LOCK = "lock"
 # Failures' prefix embeddings wider than this are recomputed in pass 2 rather than cached
@@ -403,10 +404,14 @@ def score_dataset(cfg: ScoreConfig) -> ScoreResult:
 def _score_dataset(cfg: ScoreConfig) -> ScoreResult:
     cfg.validate()
     began = time.perf_counter()
-    reader = EpisodeReader(cfg.dataset)
+    reader = EpisodeReader(cfg.dataset, image_size=cfg.encoder.image_size)
     out_dir = Path(cfg.output_dir or reader.root)
+    encoder_cfg = cfg.encoder
+    if cfg.output_dir is not None and getattr(encoder_cfg, "save_to", "") is None:
+        # a world model fitted here goes with the other outputs, not into the dataset folder
+        encoder_cfg = replace(encoder_cfg, save_to=str(out_dir / WORLD_MODEL_DIR))
     fit_began = time.perf_counter()
-    encoder = make_encoder(cfg.encoder, reader=reader, seed=cfg.seed)
+    encoder = make_encoder(encoder_cfg, reader=reader, seed=cfg.seed)
     fit_seconds = time.perf_counter() - fit_began
 
     encode_began = time.perf_counter()
@@ -417,7 +422,8 @@ def _score_dataset(cfg: ScoreConfig) -> ScoreResult:
         ref_reader = EpisodeReader(
             DatasetConfig(
                 **{**asdict(cfg.dataset), "root": cfg.progress.reference_root, "episodes": None}
-            )
+            ),
+            image_size=cfg.encoder.image_size,
         )
         ref_cache = out_dir / CACHE_DIR / ("ref_" + _cache_key(ref_reader, encoder, cfg.progress))
         ref_records = _encode_pass(
@@ -527,7 +533,11 @@ def _score_dataset(cfg: ScoreConfig) -> ScoreResult:
             "fingerprint": dataset_fingerprint(reader.meta),
             "recording_fingerprint": recording_fingerprint(reader.meta),
             "camera": cfg.dataset.camera,
+            "image_size": reader.image_size,
             "success_key": cfg.dataset.success_key,
+            "labels": reader.episode_labels.summary() if reader.episode_labels else None,
+            "scored_episodes": len(episodes),
+            "total_episodes": int(reader.meta.total_episodes),
         },
         "encoder": encoder.describe(),
         "progress": {
