@@ -11,10 +11,10 @@ train on it. Reads the dataset and the `srpo_progress.parquet` that `srpo-score`
 from __future__ import annotations
 
 import logging
-import os
 import re
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -31,6 +31,7 @@ from srpo_lerobot.datasets.episodes import (
 )
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, load_progress, scored_episodes
 from srpo_lerobot.training.weighting import AWRConfig, awr_weights
+from srpo_lerobot.utils.atomic_files import atomic_path
 from srpo_lerobot.viz.plots import (
     FAILURE_COLOUR,
     SUCCESS_COLOUR,
@@ -267,48 +268,42 @@ def visualize(cfg: VizConfig) -> dict:
     blueprint = build_blueprint(shown, episodes, cameras, has_centres)
 
     rec = rr.RecordingStream("srpo-viz", recording_id=f"{Path(meta.root).name}-seed{cfg.seed}")
-    tmp_rrd = None
-    if cfg.save is not None:
-        cfg.save.parent.mkdir(parents=True, exist_ok=True)
-        tmp_rrd = cfg.save.with_name(f".{cfg.save.name}.tmp")
-        rec.save(tmp_rrd, default_blueprint=blueprint)
-    elif cfg.serve:
-        # The blueprint is sent once the server is up, not passed to serve_grpc: rerun holds the
-        # GIL while it installs the sink, and dropping the blueprint's pyarrow-backed data on its
-        # server thread needs the GIL, a deadlock that hung `--serve` now and then (seen in CI).
-        uri = serve_or_explain(
-            lambda: rec.serve_grpc(grpc_port=cfg.grpc_port),
-            f"gRPC port {cfg.grpc_port}", "--grpc_port",
-        )  # fmt: skip
-        rec.send_blueprint(blueprint)
-        serve_or_explain(
-            lambda: rr.serve_web_viewer(web_port=cfg.web_port, open_browser=False, connect_to=uri),
-            f"web port {cfg.web_port}", "--web_port",
-        )  # fmt: skip
-        logger.info("Rerun web viewer on http://localhost:%d (Ctrl-C to stop)", cfg.web_port)
-    else:
-        rec.spawn(default_blueprint=blueprint)
-
-    try:
+    with ExitStack() as stack:
+        if cfg.save is not None:
+            tmp_rrd = stack.enter_context(atomic_path(cfg.save))
+            rec.save(tmp_rrd, default_blueprint=blueprint)
+            stack.callback(rec.disconnect)  # closes the file before it is renamed (or removed)
+        elif cfg.serve:
+            # The blueprint is sent once the server is up, not passed to serve_grpc: rerun holds
+            # the GIL while it installs the sink, and dropping the blueprint's pyarrow-backed data
+            # on its server thread needs the GIL, a deadlock that hung `--serve` now and then.
+            uri = serve_or_explain(
+                lambda: rec.serve_grpc(grpc_port=cfg.grpc_port),
+                f"gRPC port {cfg.grpc_port}", "--grpc_port",
+            )  # fmt: skip
+            rec.send_blueprint(blueprint)
+            serve_or_explain(
+                lambda: rr.serve_web_viewer(
+                    web_port=cfg.web_port, open_browser=False, connect_to=uri
+                ),
+                f"web port {cfg.web_port}", "--web_port",
+            )  # fmt: skip
+            logger.info("Rerun web viewer on http://localhost:%d (Ctrl-C to stop)", cfg.web_port)
+        else:
+            rec.spawn(default_blueprint=blueprint)
         for ep in tqdm(shown, desc="logging episodes", unit="ep"):
             rows = progress[progress["episode_index"] == ep].sort_values("frame_index")
             log_episode(rec, readers, ep, rows, weights[rows.index.to_numpy()])
         log_overview(rec, progress, episodes)
         rec.flush()
-    except BaseException:
-        if tmp_rrd is not None:
-            rec.disconnect()
-            tmp_rrd.unlink(missing_ok=True)
-        raise
-
-    plots_dir = cfg.plots_dir or Path("outputs/viz") / Path(meta.root).name
-    plots = write_plots(progress, episodes, weights, plots_dir, cfg.awr.max_weight)
-    result = {"episodes": shown, "plots": [str(p) for p in plots], "rrd": None}
-    if tmp_rrd is not None:
-        rec.disconnect()
-        os.replace(tmp_rrd, cfg.save)
-        result["rrd"] = str(cfg.save)
-    elif cfg.serve:
+        plots_dir = cfg.plots_dir or Path("outputs/viz") / Path(meta.root).name
+        plots = write_plots(progress, episodes, weights, plots_dir, cfg.awr.max_weight)
+    result = {
+        "episodes": shown,
+        "plots": [str(p) for p in plots],
+        "rrd": None if cfg.save is None else str(cfg.save),
+    }
+    if cfg.save is None and cfg.serve:
         try:
             while True:
                 time.sleep(1)
