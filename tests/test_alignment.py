@@ -11,7 +11,11 @@ from srpo_lerobot.rewards.srpo.alignment import (
     step_embeddings,
 )
 from srpo_lerobot.rewards.srpo.metrics import start_gap
-from srpo_lerobot.rewards.srpo.scoring import PROGRESS_METHODS, AlignedProgress, ProgressConfig
+from srpo_lerobot.rewards.srpo.progress_methods import (
+    PROGRESS_METHODS,
+    AlignedProgress,
+    ProgressConfig,
+)
 
 
 def _route(fraction: np.ndarray, rng: np.random.Generator, noise: float = 0.01) -> np.ndarray:

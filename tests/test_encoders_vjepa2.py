@@ -6,8 +6,9 @@ import torch
 
 from srpo_lerobot.rewards.srpo.encoders import make_encoder
 from srpo_lerobot.rewards.srpo.encoders.vjepa2 import VJEPA2Config
+from srpo_lerobot.rewards.srpo.episode_cache import prefix_embeddings
 from srpo_lerobot.rewards.srpo.progress import causal_prefix_embeddings
-from srpo_lerobot.rewards.srpo.scoring import ProgressConfig, prefix_embeddings
+from srpo_lerobot.rewards.srpo.progress_methods import ProgressConfig
 
 
 @pytest.fixture(scope="module")

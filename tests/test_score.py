@@ -13,16 +13,12 @@ import pytest
 from progress_synthetic import session_dataset
 
 from srpo_lerobot.datasets.episodes import DatasetConfig, DatasetError
-from srpo_lerobot.rewards.srpo import scoring as score
+from srpo_lerobot.rewards.srpo import episode_cache
 from srpo_lerobot.rewards.srpo.encoders.pixel import PixelEncoderConfig
 from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
 from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
-from srpo_lerobot.rewards.srpo.scoring import (
-    ProgressConfig,
-    ScoreConfig,
-    score_dataset,
-    write_outputs,
-)
+from srpo_lerobot.rewards.srpo.progress_methods import ProgressConfig
+from srpo_lerobot.rewards.srpo.scoring import ScoreConfig, score_dataset, write_outputs
 from srpo_lerobot.scripts import score as score_script
 
 COLUMNS = [
@@ -170,14 +166,14 @@ def test_missing_video_names_the_episode(root, tmp_path):
 def test_nan_episodes_are_refused_with_the_episode_named(root, tmp_path, monkeypatch):
     """One rule for episodes that cannot be scored (also a truncated video, test_faults): refuse,
     naming each and the fix, rather than write a file that fits no dataset."""
-    original = score.prefix_embeddings
+    original = episode_cache.prefix_embeddings
 
     def nan_for_episode_two(encoder, frames, cfg, steps=None):
         out = original(encoder, frames, cfg, steps)
         return out * np.nan if len(frames) == len_two else out
 
     len_two = len(pd.read_parquet(root / "data").query("episode_index == 2"))
-    monkeypatch.setattr(score, "prefix_embeddings", nan_for_episode_two)
+    monkeypatch.setattr(episode_cache, "prefix_embeddings", nan_for_episode_two)
     with pytest.raises(DatasetError, match="episode 2: non-finite embedding") as error:
         score_dataset(_config(root, tmp_path))
     assert "delete_episodes" in str(error.value)
@@ -213,7 +209,7 @@ def test_external_references_ablation(root, tmp_path_factory, tmp_path):
 
 
 def test_interrupted_run_resumes_from_its_cache(root, tmp_path, monkeypatch):
-    original = score.prefix_embeddings
+    original = episode_cache.prefix_embeddings
     calls = []
 
     def interrupt_on_fifth(encoder, frames, cfg, steps=None):
@@ -222,12 +218,14 @@ def test_interrupted_run_resumes_from_its_cache(root, tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return original(encoder, frames, cfg, steps)
 
-    monkeypatch.setattr(score, "prefix_embeddings", interrupt_on_fifth)
+    monkeypatch.setattr(episode_cache, "prefix_embeddings", interrupt_on_fifth)
     with pytest.raises(KeyboardInterrupt):
         score_dataset(_config(root, tmp_path, RandomCNNConfig()))
     assert len(list((tmp_path / ".srpo_cache").rglob("ep_*.npz"))) == 4
     calls.clear()
-    monkeypatch.setattr(score, "prefix_embeddings", lambda *a: calls.append(1) or original(*a))
+    monkeypatch.setattr(
+        episode_cache, "prefix_embeddings", lambda *a: calls.append(1) or original(*a)
+    )
     resumed = score_dataset(_config(root, tmp_path, RandomCNNConfig()))
     assert len(calls) == len(resumed.episodes) - 4  # the four cached episodes are not re-encoded
     fresh = score_dataset(_config(root, tmp_path / "fresh", RandomCNNConfig()))

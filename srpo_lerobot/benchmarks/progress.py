@@ -44,13 +44,12 @@ from srpo_lerobot.rewards.srpo.progress import (
     distances,
     success_progress,
 )
-from srpo_lerobot.rewards.srpo.scoring import (
+from srpo_lerobot.rewards.srpo.progress_methods import (
     PROGRESS_METHODS,
     ProgressConfig,
-    ScoreConfig,
     failure_curve,
-    score_dataset,
 )
+from srpo_lerobot.rewards.srpo.scoring import ScoreConfig, score_dataset
 from srpo_lerobot.training.weighting import state_features, state_keys
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm

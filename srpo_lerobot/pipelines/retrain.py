@@ -49,12 +49,8 @@ from srpo_lerobot.rewards.srpo.advantages import AdvantageConfig
 from srpo_lerobot.rewards.srpo.clusters import ClusterConfig
 from srpo_lerobot.rewards.srpo.encoders import EncoderConfig
 from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
-from srpo_lerobot.rewards.srpo.scoring import (
-    ProgressConfig,
-    ScoreConfig,
-    score_dataset,
-    write_outputs,
-)
+from srpo_lerobot.rewards.srpo.progress_methods import ProgressConfig
+from srpo_lerobot.rewards.srpo.scoring import ScoreConfig, score_dataset, write_outputs
 from srpo_lerobot.scripts.train import main as train_main
 from srpo_lerobot.utils.atomic_files import write_json_atomically
 from srpo_lerobot.utils.stages import Stage, StageRunner, describe

@@ -16,8 +16,6 @@ the `--progress.method` (`PROGRESS_METHODS`):
   nearest success centre); the paper's benchmark protocol and the online trajectory reward.
 """
 
-import abc
-import hashlib
 import logging
 import shutil
 import time
@@ -32,10 +30,8 @@ from tqdm import tqdm
 from srpo_lerobot.datasets.episodes import (
     DatasetConfig,
     DatasetError,
-    Episode,
     EpisodeReader,
     dataset_fingerprint,
-    unscorable_episodes_error,
 )
 from srpo_lerobot.datasets.progress_file import (
     FINGERPRINT_KEY,
@@ -43,25 +39,22 @@ from srpo_lerobot.datasets.progress_file import (
     recording_fingerprint,
 )
 from srpo_lerobot.rewards.srpo.advantages import AdvantageConfig, BinnedDeltaMoments, progress_delta
-from srpo_lerobot.rewards.srpo.alignment import (
-    AlignedReferences,
-    aligned_progress,
-    fit_references,
-    step_embeddings,
-)
 from srpo_lerobot.rewards.srpo.clusters import ClusterConfig, SuccessClusters, fit_success_clusters
-from srpo_lerobot.rewards.srpo.encoders import Encoder, EncoderConfig, make_encoder
+from srpo_lerobot.rewards.srpo.encoders import EncoderConfig, make_encoder
 from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
+from srpo_lerobot.rewards.srpo.episode_cache import _cache_key, _encode_pass, prefix_embeddings
 from srpo_lerobot.rewards.srpo.progress import (
     AGGREGATIONS,
     FAILURE_REWARDS,
     FailureScale,
-    causal_prefix_embeddings,
     distances,
-    failure_progress,
-    failure_progress_episode_max,
     nearest_reference,
-    success_progress,
+)
+from srpo_lerobot.rewards.srpo.progress_methods import (
+    MODES,
+    PROGRESS_METHODS,
+    ProgressConfig,
+    StepLoader,
 )
 from srpo_lerobot.utils.atomic_files import atomic_path, write_json_atomically
 from srpo_lerobot.utils.locks import exclusive_lock
@@ -72,36 +65,6 @@ SUMMARY_FILE = "srpo_progress.json"
 WORLD_MODEL_DIR = "srpo_world_model"
 CACHE_DIR = ".srpo_cache"
 CACHE_LOCK = "lock"
-# Failures' prefix embeddings wider than this are recomputed in pass 2 rather than cached
-# (the pixel baseline's 27k-wide frames would need GBs of disk).
-MAX_CACHED_WIDTH = 4096
-MODES = ("causal", "prefix")
-# Version of the per-episode cache's contents (part of its key).
-CACHE_FORMAT = "2"
-
-
-@dataclass
-class ProgressConfig:
-    # How episodes get their per-step progress (PROGRESS_METHODS): aligned (one scale for successes
-    # and failures, set by the task's successes) or paper (the SRPO paper's construction).
-    method: str = "aligned"
-    # causal: every frame/chunk encoded once and aggregated causally, O(T) encoder work.
-    # prefix: the paper's re-encoding of every prefix [0..t], O(T^2); to check fidelity on short episodes.
-    mode: str = "causal"
-    # prefix mode: shortest window encoded (the paper starts from a 10-frame window).
-    min_context: int = 10
-    # paper: failures' progress is alpha * sigmoid(z); successes end at 1.
-    alpha: float = 0.8
-    # paper: failure normalisation, sigmoid (training reward) or episode_max (the paper's benchmark protocol).
-    failure_reward: str = "sigmoid"
-    # Ablation "fixed external references": take the success references from this dataset instead.
-    reference_root: Path | None = None
-    # aligned: at most this many successes per task as references (k-medoids of their videos).
-    references: int = 16
-    # aligned: weight of the running-mean context appended to the per-frame features (0: none).
-    context_weight: float = 0.0
-    # aligned: probability per step of a jump anywhere along a reference (e.g. an object dropped).
-    jump: float = 0.01
 
 
 @dataclass
@@ -146,119 +109,6 @@ class ScoreResult:
     episodes: list[dict]
 
 
-def prefix_embeddings(
-    encoder: Encoder, frames: np.ndarray, cfg: ProgressConfig, steps: np.ndarray | None = None
-) -> np.ndarray:
-    """Embedding of the context [0..t] for every step t (causal: from `steps`, the per-frame
-    features, when given)."""
-    if cfg.mode == "causal":
-        steps = encoder.frame_features(frames) if steps is None else steps
-        return causal_prefix_embeddings(steps, encoder.aggregation)
-    first = min(cfg.min_context, len(frames))
-    return np.stack(
-        [encoder.clip_embedding(frames[: max(t + 1, first)]) for t in range(len(frames))]
-    ).astype(np.float64)
-
-
-def failure_curve(to_success: np.ndarray, scale: FailureScale, cfg: ProgressConfig) -> np.ndarray:
-    """A failure's progress from its steps' distances to the nearest success centre."""
-    if cfg.failure_reward == "episode_max":
-        return failure_progress_episode_max(to_success)
-    return failure_progress(to_success, scale, cfg.alpha)
-
-
-def _problem(episode: Episode, embeddings: np.ndarray | None) -> str | None:
-    if episode.length == 0 or episode.frames is None or len(episode.frames) == 0:
-        return "empty episode"
-    if len(episode.frames) != episode.length:
-        return f"{len(episode.frames)} decoded frames for {episode.length} rows"
-    if embeddings is not None and not np.isfinite(embeddings).all():
-        return "non-finite embedding (NaN/inf frames or encoder output)"
-    return None
-
-
-def _atomic_npz(path: Path, **arrays) -> None:
-    with atomic_path(path, suffix=".npz") as tmp:
-        np.savez(tmp, **arrays)
-
-
-def _encode_pass(
-    reader: EpisodeReader,
-    encoder: Encoder,
-    cfg: ProgressConfig,
-    cache: Path,
-    successes_only: bool = False,
-) -> list[dict]:
-    """Pass 1: encode each episode once; returns per-episode records. An episode that cannot be
-    scored (undecodable video, NaN) is reported with all the others, then the run refuses."""
-    cache.mkdir(parents=True, exist_ok=True)
-    records, problems = [], []
-    indices = reader.indices
-    if successes_only:
-        labels = [reader.read(i, decode=False) for i in indices]
-        indices = [e.episode_index for e in labels if e.success]
-    for ep_idx in tqdm(indices, desc=f"encoding ({encoder.cfg.type})", unit="ep"):
-        path = cache / f"ep_{ep_idx:06d}.npz"
-        if path.is_file():
-            with np.load(path, allow_pickle=False) as saved:
-                record = {k: saved[k] for k in saved.files}
-        else:
-            try:
-                episode = reader.read(ep_idx)
-            except DatasetError as error:  # e.g. a truncated video
-                problems.append((ep_idx, str(error)))
-                continue
-            problem = _problem(episode, None)
-            # causal mode: the per-frame features, encoded once (prefix embeddings aggregate them)
-            causal = not problem and cfg.mode == "causal"
-            steps = encoder.frame_features(episode.frames) if causal else None
-            embeddings = None if problem else prefix_embeddings(encoder, episode.frames, cfg, steps)
-            problem = problem or _problem(episode, embeddings)
-            if problem:
-                problems.append((ep_idx, problem))
-                continue
-            record = {
-                "episode_index": np.int64(ep_idx),
-                "task": np.str_(episode.task),
-                "success": np.bool_(episode.success),
-                "index": episode.index,
-                "frame_index": episode.frame_index,
-                "video": embeddings[-1],
-            }
-            if episode.success:
-                record["progress"] = success_progress(
-                    distances(embeddings, embeddings[-1:], encoder.metric)
-                )
-            if embeddings.shape[1] <= MAX_CACHED_WIDTH:
-                record["prefix"] = embeddings.astype(np.float32)
-            if steps is not None and steps.shape[1] <= MAX_CACHED_WIDTH:
-                record["steps"] = np.asarray(steps, dtype=np.float32)
-            _atomic_npz(path, **record)
-        # prefix embeddings and step features stay on disk until pass 2: one episode's at a time
-        record = {
-            k: (v.item() if v.ndim == 0 else v)
-            for k, v in record.items()
-            if k not in ("prefix", "steps")
-        }
-        record["cache_path"] = path
-        records.append(record)
-    if problems:
-        raise unscorable_episodes_error(reader.root, reader.meta.repo_id, problems)
-    return records
-
-
-def _cache_key(reader: EpisodeReader, encoder: Encoder, cfg: ProgressConfig) -> str:
-    parts = [
-        dataset_fingerprint(reader.meta),
-        encoder.fingerprint(),
-        reader.cfg.camera,
-        cfg.mode,
-        str(cfg.min_context),
-        CACHE_FORMAT,
-    ]
-    return hashlib.sha256("|".join(parts).encode()).hexdigest()[:16]
-
-
 def _task_references(
     records: list[dict], tasks: list[str], metric: str, cfg: ClusterConfig
 ) -> dict[str, SuccessClusters]:
@@ -267,127 +117,6 @@ def _task_references(
         if r["success"]:
             by_task.setdefault(r["task"], []).append(r["video"])
     return {t: fit_success_clusters(np.stack(v), metric, cfg) for t, v in by_task.items() if v}
-
-
-class StepLoader:
-    """An episode's cached per-frame features (re-encoded when too wide to cache)."""
-
-    def __init__(self, reader: EpisodeReader, encoder: Encoder):
-        self.reader, self.encoder = reader, encoder
-
-    def __call__(self, record: dict) -> np.ndarray:
-        with np.load(record["cache_path"], allow_pickle=False) as saved:
-            if "steps" in saved.files:
-                return saved["steps"]
-        episode = self.reader.read(int(record["episode_index"]))
-        return self.encoder.frame_features(episode.frames)
-
-
-class ProgressMethod(abc.ABC):
-    """How one task's episodes get their per-step progress from the task's successes."""
-
-    def __init__(self, cfg: ProgressConfig):
-        self.cfg = cfg
-
-    @classmethod
-    def validate(cls, cfg: ProgressConfig) -> None:
-        """Raise ValueError for settings the method cannot use (none by default)."""
-        return None
-
-    def fit(self, successes: list[dict], load_steps: StepLoader, own_references: bool) -> dict:
-        """Prepare the task from its reference successes (records); returns a summary."""
-        return {}
-
-    @abc.abstractmethod
-    def score(
-        self,
-        record: dict,
-        load_steps: StepLoader,
-        to_success: np.ndarray | None,
-        scale: FailureScale | None,
-    ) -> np.ndarray:
-        """Progress (T,) of one episode; `to_success`: its steps' distances to the nearest
-        success centre, `scale`: the task's failure scale (paper construction)."""
-
-
-PROGRESS_METHODS: dict[str, type[ProgressMethod]] = {}
-
-
-def register_progress_method(name: str):
-    def wrap(cls: type[ProgressMethod]) -> type[ProgressMethod]:
-        PROGRESS_METHODS[name] = cls
-        return cls
-
-    return wrap
-
-
-@register_progress_method("paper")
-class PaperProgress(ProgressMethod):
-    """SRPO paper (appendix B): a success's prefix against its own full video (min-max, ends at
-    1, computed in pass 1), a failure's against the nearest success-cluster centre
-    (`failure_reward`: alpha * sigmoid of the distance standardised over the task's failures, or
-    the benchmark's 1 - d / max d)."""
-
-    def score(self, record, load_steps, to_success, scale):
-        if record["success"]:
-            return record["progress"]
-        return failure_curve(to_success, scale, self.cfg)
-
-
-@register_progress_method("aligned")
-class AlignedProgress(ProgressMethod):
-    """Every episode along the task's reference successes (`alignment.aligned_progress`): the
-    expected normalised reference time of where it is, one scale for successes and failures; a
-    success is never aligned to itself."""
-
-    @classmethod
-    def validate(cls, cfg: ProgressConfig) -> None:
-        if cfg.mode != "causal":
-            raise ValueError(
-                "--progress.method=aligned needs per-frame features: --progress.mode=causal."
-            )
-        if cfg.references < 1:
-            raise ValueError(f"--progress.references={cfg.references} must be >= 1.")
-        if cfg.context_weight < 0:
-            raise ValueError(f"--progress.context_weight={cfg.context_weight} must be >= 0.")
-        if not 0 <= cfg.jump < 1:
-            raise ValueError(f"--progress.jump={cfg.jump} must be in [0, 1).")
-
-    def fit(self, successes, load_steps, own_references):
-        videos = np.stack([r["video"] for r in successes])
-        indices = [int(r["episode_index"]) for r in successes]
-        # only the chosen references' features are loaded: memory is K episodes per task
-        chosen = fit_references(
-            _LazyList(successes, lambda r: step_embeddings(load_steps(r), self.cfg.context_weight)),
-            videos,
-            indices,
-            self.cfg.references,
-        )
-        self.references: AlignedReferences = chosen
-        self.own_references = own_references
-        return chosen.summary()
-
-    def score(self, record, load_steps, to_success, scale):
-        refs = self.references
-        own = int(record["episode_index"]) if self.own_references else None
-        others = [e for e, i in zip(refs.embeddings, refs.episode_indices, strict=True) if i != own]
-        # a task's only success has no other success to refer to: it is aligned to itself
-        others = others or refs.embeddings
-        query = step_embeddings(load_steps(record), self.cfg.context_weight)
-        return aligned_progress(query, others, refs.bandwidth, self.cfg.jump)
-
-
-class _LazyList:
-    """A read-only sequence whose items are computed on access (so unchosen ones never load)."""
-
-    def __init__(self, items: list, load):
-        self.items, self.load = items, load
-
-    def __getitem__(self, i: int):
-        return self.load(self.items[i])
-
-    def __len__(self) -> int:
-        return len(self.items)
 
 
 def score_dataset(cfg: ScoreConfig) -> ScoreResult:

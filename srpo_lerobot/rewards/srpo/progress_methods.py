@@ -1,0 +1,181 @@
+"""Progress constructions (--progress.method): how one task's episodes get their per-step
+progress from the task's successes. `paper` (the SRPO paper's) and `aligned` (one scale for
+successes and failures), registered in PROGRESS_METHODS."""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from srpo_lerobot.datasets.episodes import (
+    EpisodeReader,
+)
+from srpo_lerobot.rewards.srpo.alignment import (
+    AlignedReferences,
+    aligned_progress,
+    fit_references,
+    step_embeddings,
+)
+from srpo_lerobot.rewards.srpo.encoders import Encoder
+from srpo_lerobot.rewards.srpo.progress import (
+    FailureScale,
+    failure_progress,
+    failure_progress_episode_max,
+)
+
+MODES = ("causal", "prefix")
+
+
+@dataclass
+class ProgressConfig:
+    # How episodes get their per-step progress (PROGRESS_METHODS): aligned (one scale for successes
+    # and failures, set by the task's successes) or paper (the SRPO paper's construction).
+    method: str = "aligned"
+    # causal: every frame/chunk encoded once and aggregated causally, O(T) encoder work.
+    # prefix: the paper's re-encoding of every prefix [0..t], O(T^2); to check fidelity on short episodes.
+    mode: str = "causal"
+    # prefix mode: shortest window encoded (the paper starts from a 10-frame window).
+    min_context: int = 10
+    # paper: failures' progress is alpha * sigmoid(z); successes end at 1.
+    alpha: float = 0.8
+    # paper: failure normalisation, sigmoid (training reward) or episode_max (the paper's benchmark protocol).
+    failure_reward: str = "sigmoid"
+    # Ablation "fixed external references": take the success references from this dataset instead.
+    reference_root: Path | None = None
+    # aligned: at most this many successes per task as references (k-medoids of their videos).
+    references: int = 16
+    # aligned: weight of the running-mean context appended to the per-frame features (0: none).
+    context_weight: float = 0.0
+    # aligned: probability per step of a jump anywhere along a reference (e.g. an object dropped).
+    jump: float = 0.01
+
+
+def failure_curve(to_success: np.ndarray, scale: FailureScale, cfg: ProgressConfig) -> np.ndarray:
+    """A failure's progress from its steps' distances to the nearest success centre."""
+    if cfg.failure_reward == "episode_max":
+        return failure_progress_episode_max(to_success)
+    return failure_progress(to_success, scale, cfg.alpha)
+
+
+class StepLoader:
+    """An episode's cached per-frame features (re-encoded when too wide to cache)."""
+
+    def __init__(self, reader: EpisodeReader, encoder: Encoder):
+        self.reader, self.encoder = reader, encoder
+
+    def __call__(self, record: dict) -> np.ndarray:
+        with np.load(record["cache_path"], allow_pickle=False) as saved:
+            if "steps" in saved.files:
+                return saved["steps"]
+        episode = self.reader.read(int(record["episode_index"]))
+        return self.encoder.frame_features(episode.frames)
+
+
+class ProgressMethod(abc.ABC):
+    """How one task's episodes get their per-step progress from the task's successes."""
+
+    def __init__(self, cfg: ProgressConfig):
+        self.cfg = cfg
+
+    @classmethod
+    def validate(cls, cfg: ProgressConfig) -> None:
+        """Raise ValueError for settings the method cannot use (none by default)."""
+        return None
+
+    def fit(self, successes: list[dict], load_steps: StepLoader, own_references: bool) -> dict:
+        """Prepare the task from its reference successes (records); returns a summary."""
+        return {}
+
+    @abc.abstractmethod
+    def score(
+        self,
+        record: dict,
+        load_steps: StepLoader,
+        to_success: np.ndarray | None,
+        scale: FailureScale | None,
+    ) -> np.ndarray:
+        """Progress (T,) of one episode; `to_success`: its steps' distances to the nearest
+        success centre, `scale`: the task's failure scale (paper construction)."""
+
+
+PROGRESS_METHODS: dict[str, type[ProgressMethod]] = {}
+
+
+def register_progress_method(name: str):
+    def wrap(cls: type[ProgressMethod]) -> type[ProgressMethod]:
+        PROGRESS_METHODS[name] = cls
+        return cls
+
+    return wrap
+
+
+@register_progress_method("paper")
+class PaperProgress(ProgressMethod):
+    """SRPO paper (appendix B): a success's prefix against its own full video (min-max, ends at
+    1, computed in pass 1), a failure's against the nearest success-cluster centre
+    (`failure_reward`: alpha * sigmoid of the distance standardised over the task's failures, or
+    the benchmark's 1 - d / max d)."""
+
+    def score(self, record, load_steps, to_success, scale):
+        if record["success"]:
+            return record["progress"]
+        return failure_curve(to_success, scale, self.cfg)
+
+
+@register_progress_method("aligned")
+class AlignedProgress(ProgressMethod):
+    """Every episode along the task's reference successes (`alignment.aligned_progress`): the
+    expected normalised reference time of where it is, one scale for successes and failures; a
+    success is never aligned to itself."""
+
+    @classmethod
+    def validate(cls, cfg: ProgressConfig) -> None:
+        if cfg.mode != "causal":
+            raise ValueError(
+                "--progress.method=aligned needs per-frame features: --progress.mode=causal."
+            )
+        if cfg.references < 1:
+            raise ValueError(f"--progress.references={cfg.references} must be >= 1.")
+        if cfg.context_weight < 0:
+            raise ValueError(f"--progress.context_weight={cfg.context_weight} must be >= 0.")
+        if not 0 <= cfg.jump < 1:
+            raise ValueError(f"--progress.jump={cfg.jump} must be in [0, 1).")
+
+    def fit(self, successes, load_steps, own_references):
+        videos = np.stack([r["video"] for r in successes])
+        indices = [int(r["episode_index"]) for r in successes]
+        # only the chosen references' features are loaded: memory is K episodes per task
+        chosen = fit_references(
+            _LazyList(successes, lambda r: step_embeddings(load_steps(r), self.cfg.context_weight)),
+            videos,
+            indices,
+            self.cfg.references,
+        )
+        self.references: AlignedReferences = chosen
+        self.own_references = own_references
+        return chosen.summary()
+
+    def score(self, record, load_steps, to_success, scale):
+        refs = self.references
+        own = int(record["episode_index"]) if self.own_references else None
+        others = [e for e, i in zip(refs.embeddings, refs.episode_indices, strict=True) if i != own]
+        # a task's only success has no other success to refer to: it is aligned to itself
+        others = others or refs.embeddings
+        query = step_embeddings(load_steps(record), self.cfg.context_weight)
+        return aligned_progress(query, others, refs.bandwidth, self.cfg.jump)
+
+
+class _LazyList:
+    """A read-only sequence whose items are computed on access (so unchosen ones never load)."""
+
+    def __init__(self, items: list, load):
+        self.items, self.load = items, load
+
+    def __getitem__(self, i: int):
+        return self.load(self.items[i])
+
+    def __len__(self) -> int:
+        return len(self.items)
