@@ -1,7 +1,8 @@
 # srpo-demo's ACT: the policy benchmark's recipe (act_state_bench.yaml: state only, 10-step chunks,
-# cosine learning rate) shortened to 5,000 steps so that the demo's three trainings fit its
-# 20-minute budget on 2 cores (filtered BC on put_apple reached 28/30 validation episodes at 5,000
-# steps, 30/30 at 7,500: the benchmark's 8,000-step figures are the ones to compare methods by).
+# cosine learning rate) shortened to 3,500 steps so that the demo's three trainings, run side by
+# side with one torch thread each, fit its 20-minute budget on 2 cores (filtered BC on put_apple:
+# 17/30 validation episodes at 2,500 steps, 28/30 at 5,000, 30/30 at 7,500: compare methods by
+# the benchmark's 8,000-step figures, not by the demo's).
 policy:
   type: act
   device: cpu
@@ -24,7 +25,7 @@ optimizer:
 scheduler:
   type: cosine_decay_with_warmup
   num_warmup_steps: 200
-  num_decay_steps: 5000
+  num_decay_steps: 3500
   peak_lr: 3.0e-4
   decay_lr: 3.0e-6
 input_features: [observation.state, observation.environment_state]
@@ -32,6 +33,6 @@ weighting: awr
 # Frames drawn in proportion to their weight (full batches; a no-op for bc / filtered_bc).
 weighted_sampling: true
 batch_size: 64
-steps: 5000
-save_freq: 1000
+steps: 3500
+save_freq: 3500
 log_freq: 100

@@ -46,8 +46,9 @@ class DemoConfig:
     arms: list[str] = field(default_factory=lambda: ["awr_state", "filtered_bc", "bc"])
     eval_episodes: int = 50
     # Stages run at once when their inputs are ready (the three trainings, then the evaluations),
-    # each with one torch thread: the state-only ACT steps are too small to use two cores alone.
-    jobs: int = 2
+    # each with one torch thread: a state-only ACT step is too small to keep two cores busy, so
+    # three runs side by side finish sooner than two (then one).
+    jobs: int = 3
     # Encoder fitted inside srpo-score (the embedded world model by default).
     encoder: str = "world_model"
     # Extra srpo-score options, e.g. "--encoder.steps=300" for a quicker world-model fit. The
