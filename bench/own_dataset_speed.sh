@@ -1,10 +1,10 @@
 #!/bin/bash
 # own-dataset speed benchmark (issue 27): generate, pure decode, srpo-score fit+score
 set -x
-cd /work/wt-own
-PY=/root/.cache/srpo-lerobot/venv-4ae2c6b6e152/bin/python
-export PYTHONPATH=/work/wt-own:/work/wt-own/tests HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1 OMP_NUM_THREADS=2
-B=/tmp/own_bench; rm -rf $B; mkdir -p $B
+cd "$(git rev-parse --show-toplevel)"
+PY=.venv/bin/python
+export PYTHONPATH=.:tests HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1 OMP_NUM_THREADS=2
+B=outputs/own_bench; rm -rf $B; mkdir -p $B
 uptime > $B/uptime_start.txt
 /usr/bin/time -v $PY tests/real_dataset_fixture.py $B/robot50 --episodes=50 --frames=400 > $B/gen.log 2> $B/gen.err
 $PY -m srpo_lerobot.scripts.label --dataset.root=$B/robot50 --success="[$(seq -s, 0 2 48)]" --failure="[$(seq -s, 1 2 49)]" > $B/label.log 2>&1

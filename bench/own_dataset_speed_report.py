@@ -1,6 +1,6 @@
 """Collect the own-dataset speed run (bench/own_dataset_speed.sh) into one JSON on stdout.
 
-python bench/own_dataset_speed_report.py /tmp/own_bench > bench/results/own_dataset_speed.json
+python bench/own_dataset_speed_report.py outputs/own_bench > bench/results/own_dataset_speed.json
 """
 
 import json
