@@ -18,6 +18,8 @@ from srpo_lerobot.rewards.srpo.encoders import ENCODERS, make_encoder
 from srpo_lerobot.rewards.srpo.encoders.pixel import PixelEncoderConfig
 from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
 from srpo_lerobot.rewards.srpo.encoders.world_model import (
+    FRAMES_FILE,
+    FRAMES_WORKDIR,
     WorldModelConfig,
     fit_world_model,
     vicreg_terms,
@@ -237,9 +239,9 @@ def test_sigterm_stops_a_fit_like_ctrl_c(reader, tmp_path):
         assert process.poll() is None, process.stderr.read()
         assert time.monotonic() < deadline, "the fit wrote no training state"
         time.sleep(0.2)
-    assert list(out.glob(".srpo_wm_*/.frames.npy"))  # the frames being fitted on
+    assert (out / FRAMES_WORKDIR / FRAMES_FILE).is_file()  # the frames being fitted on
     process.send_signal(signal.SIGTERM)
     stderr = process.communicate(timeout=60)[1]
     assert process.returncode != 0 and "KeyboardInterrupt" in stderr
-    assert not list(out.glob(".srpo_wm_*")) and not any(temp.iterdir())
+    assert not (out / FRAMES_WORKDIR).exists() and not any(temp.iterdir())
     assert (out / "training_state.pt").is_file()

@@ -40,6 +40,7 @@ from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, ProgressFileE
 from srpo_lerobot.datasets.recording import RecordConfig, RecordDatasetConfig, open_dataset, record
 from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
 from srpo_lerobot.rewards.srpo.encoders.world_model import (
+    FRAMES_FILE,
     FRAMES_WORKDIR,
     WorldModelConfig,
     WorldModelEncoder,
@@ -78,11 +79,12 @@ def config(root: Path, **overrides) -> RecordConfig:
 
 
 def dataset_bytes(root: Path) -> dict[str, bytes]:
-    """Every file of a dataset but its lock, by relative path."""
+    """Every file of a dataset but its lock and its card (README.md names the command that wrote
+    it), by relative path."""
     return {
         p.relative_to(root).as_posix(): p.read_bytes()
         for p in sorted(root.rglob("*"))
-        if p.is_file() and p.relative_to(root).as_posix() != LOCK_PATH
+        if p.is_file() and p.relative_to(root).as_posix() not in (LOCK_PATH, "README.md")
     }
 
 
@@ -426,7 +428,7 @@ def test_world_model_fit_killed_leaves_no_system_temp_and_the_next_fit_cleans(re
     )  # fmt: skip
     assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
     assert not list(system_temp.iterdir())  # nothing in the system temp folder
-    assert (out / FRAMES_WORKDIR / "frames.npy").is_file()  # under the run's own folder
+    assert (out / FRAMES_WORKDIR / FRAMES_FILE).is_file()  # under the run's own folder
     cfg = WorldModelConfig(steps=2, batch_pairs=4)
     fit_world_model(cfg, EpisodeReader(DatasetConfig(root=reference)), out, seed=0)
     assert not (out / FRAMES_WORKDIR).exists() and (out / "model.safetensors").is_file()

@@ -202,7 +202,9 @@ def test_label_score_viz_train_on_the_fixture(root, monkeypatch, tmp_path):
         )
 
     run = tmp_path / "run"
-    args = [f"--dataset.root={root}", *TINY_STATE_POLICY, "--steps=20", "--save_freq=20"]
+    # awr_state (the default) reads observation.state from the dataset itself; renamed keys: awr
+    args = [f"--dataset.root={root}", *TINY_STATE_POLICY, "--weighting=awr", "--steps=20"]
+    args += ["--save_freq=20"]
     args += [f"--progress_path={progress_path}", f"--output_dir={run}", "--seed=0"]
     monkeypatch.setattr(sys, "argv", ["srpo-train", *args])
     train_script.main()
