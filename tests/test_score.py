@@ -284,8 +284,9 @@ def test_encoder_flags_without_a_type_mean_the_world_model(tmp_path):
 
 
 def test_aligned_progress_puts_every_episode_on_one_scale(root, tmp_path):
-    """The default construction: successes and failures aligned along the task's successes."""
-    assert ProgressConfig().method == "aligned"
+    """The aligned construction: successes and failures along the task's successes (an option;
+    the paper's construction stays the default, see progress_methods.ProgressConfig)."""
+    assert ProgressConfig().method == "paper"
     result = score_dataset(_config(root, tmp_path, RandomCNNConfig(), method="aligned"))
     firsts = {True: [], False: []}
     for ep in result.episodes:

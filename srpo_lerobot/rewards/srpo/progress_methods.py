@@ -31,9 +31,11 @@ MODES = ("causal", "prefix")
 
 @dataclass
 class ProgressConfig:
-    # How episodes get their per-step progress (PROGRESS_METHODS): aligned (one scale for successes
-    # and failures, set by the task's successes) or paper (the SRPO paper's construction).
-    method: str = "aligned"
+    # How episodes get their per-step progress (PROGRESS_METHODS): paper (the SRPO paper's
+    # construction) or aligned (one scale for successes and failures, set by the task's successes).
+    # paper stays the default: on put_apple awr_state trained on aligned progress scored 70 of 100
+    # against 95 of 100 on paper progress (bench/results/policy_aligned.json, docs/progress-model.md).
+    method: str = "paper"
     # causal: every frame/chunk encoded once and aggregated causally, O(T) encoder work.
     # prefix: the paper's re-encoding of every prefix [0..t], O(T^2); to check fidelity on short episodes.
     mode: str = "causal"
