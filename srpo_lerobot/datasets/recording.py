@@ -1,12 +1,5 @@
-"""srpo-record: record scripted sim episodes into a LeRobotDataset v3.
-
-    srpo-record --task=put_apple --num_episodes=50 --dataset.root=datasets/apple --seed=0
-    srpo-record --config_path=datasets/paper_mix.yaml --dataset.root=datasets/paper_mix
-
-Workers simulate and render; the main process writes episodes in index order, so the dataset
-depends only on the seed. Every episode's mode is drawn from the failure mix; its label is the
-env's success detector (a planned success that fails is stored as a failure).
-"""
+"""The library behind srpo-record (usage and flags: `srpo_lerobot/scripts/record.py`): scripted sim
+episodes recorded into a LeRobotDataset v3 by sim workers, committed in segments."""
 
 from __future__ import annotations
 

@@ -1,19 +1,5 @@
-"""srpo-eval: roll a LeRobot policy checkpoint out in a sim task and measure its success rate.
-
-    python -m srpo_lerobot.scripts.eval --policy.path=OUT/checkpoints/last/pretrained_model \
-        --task=put_apple --num_episodes=50 --seed=0 --output_dir=EVAL
-
-Episode i starts from env seed `seed + i`, lerobot-eval's numbering, so both tools roll out the
-same episodes. The policy is loaded as lerobot-eval loads it (config, weights, its own pre/post
-processors, `preprocess_observation` plus the task string), so any LeRobot policy runs; it decides
-in this process for `batch_size` envs at a time, while `num_workers` processes simulate (the one
-runner of eval.runner, shared with srpo-online). With batch_size 1 every episode reseeds torch, so
-a result depends on (seed, i) alone, never on the number of workers.
-Writes EVAL/eval_info.json (per-episode rows and aggregates, in the project's layout and in
-lerobot-eval's) and EVAL/videos/<task>_0/eval_episode_<i>.mp4; `--record_root=DIR` also records
-every rollout into a new LeRobotDataset with srpo-record's features and labels (expert_mode
-"policy"), ready for srpo-score / srpo-retrain.
-"""
+"""The library behind srpo-eval (usage and flags: `srpo_lerobot/scripts/eval.py`): a checkpoint
+rolled out in the sim on fixed seeds; success rate with a Wilson interval, videos, recordings."""
 
 from __future__ import annotations
 

@@ -1,14 +1,5 @@
-"""srpo-demo: the whole offline SRPO pipeline on the embedded default, as a newcomer's first run.
-
-Each stage is one of the real commands (srpo-record, srpo-score, srpo-train, srpo-eval,
-srpo-viz) run with the demo recipes (`datasets/demo.yaml`, `policies/act_state_demo.yaml`);
-this module only sequences them and writes `report.md`. A stage whose command line and recipe
-files are unchanged and whose outputs exist is reused, so a re-run after an interruption
-continues where it stopped.
-
-    srpo-demo --output_dir=outputs/demo --seed=0        # make demo
-    srpo-demo --force=true                               # make demo FORCE=1
-"""
+"""The library behind srpo-demo (usage and flags: `srpo_lerobot/scripts/demo.py`): the demo's
+stages (the real commands with the demo recipes) and its report."""
 
 from __future__ import annotations
 

@@ -1,20 +1,5 @@
-"""srpo-retrain: offline batch retraining, one round per batch of new episodes.
-
-    python -m srpo_lerobot.scripts.retrain --output_dir=RETRAIN --dataset.root=DATA \
-        --policy.path=OUT/checkpoints/last/pretrained_model --new_episodes=[ROLLOUTS_1] \
-        --steps=1000 --eval.task=put_apple --seed=0          # first batch
-    python -m srpo_lerobot.scripts.retrain --output_dir=RETRAIN --new_episodes=[ROLLOUTS_2] \
-        --steps=1000 --eval.task=put_apple --seed=0          # every later batch
-
-A round (RETRAIN/round_XXX/) merges the previous round's training set with the new LeRobotDatasets
-(new srpo-record recordings, or srpo-eval --record_root rollouts) into a new dataset (inputs are
-never modified), re-scores it with srpo-score (success references recomputed from every success it
-now holds), continues the previous srpo-train run on it (`--resume`: same optimizer state and
-hyperparameters, `--steps` more steps) and evaluates the new checkpoint with srpo-eval on the same
-seeds every round. RETRAIN/retrain_history.json keeps one row per round; round 0 is the starting
-checkpoint's eval. Each stage's output is written atomically, so an interrupted round rerun with
-the same arguments redoes only what is missing.
-"""
+"""The library behind srpo-retrain (usage and flags: `srpo_lerobot/scripts/retrain.py`): one
+offline retraining round: merge new episodes, re-score, continue training, evaluate."""
 
 from __future__ import annotations
 

@@ -1,15 +1,5 @@
-"""srpo-train: offline SRPO (one-step advantage-weighted regression) for LeRobot policies.
-
-Flags, checkpoint layout, optimizer presets, processors, sampler and `accelerate` scaling are
-LeRobot's own (`lerobot-train`); what differs is the loss: each sample's loss is weighted by a
-registered weighting (`srpo_lerobot.training.weighting`) looked up by the dataset `index`, and the loss is
-sum(w * l) / sum(w) over the global batch.
-
-    python -m srpo_lerobot.scripts.train --dataset.root=DIR --policy.type=act --weighting=awr \
-        --steps=N --output_dir=OUT --seed=S
-    python -m srpo_lerobot.scripts.train --resume=true --output_dir=OUT        # continue a run
-    accelerate launch --num_processes=2 -m srpo_lerobot.scripts.train ...      # several GPUs / machines
-"""
+"""The library behind srpo-train (usage and flags: `srpo_lerobot/scripts/train.py`): LeRobot's
+training loop with each sample's loss weighted by a registered weighting."""
 
 import errno
 import logging

@@ -1,12 +1,5 @@
-"""srpo-viz: Rerun recordings and PNG plots of SRPO progress curves.
-
-Users look at progress curves beside the video to trust (or distrust) the reward before they
-train on it. Reads the dataset and the `srpo_progress.parquet` that `srpo-score` wrote beside it.
-
-    srpo-viz --dataset.root=DIR --episodes='[0,5]' --save=out.rrd   # headless
-    srpo-viz --dataset.root=DIR --serve=true                          # web viewer on localhost
-    srpo-viz --dataset.root=DIR                                       # spawns the Rerun viewer
-"""
+"""The library behind srpo-viz (usage and flags: `srpo_lerobot/scripts/viz.py`): a Rerun recording
+of episodes beside their progress, weights and ground truth, and PNG plots."""
 
 from __future__ import annotations
 

@@ -1,20 +1,6 @@
-"""srpo-score: per-step SRPO progress, increments and advantages for every frame of a dataset.
-
-    python -m srpo_lerobot.scripts.score --dataset.root=DIR --encoder.type=world_model [--encoder.path=CKPT]
-
-Writes DIR/srpo_progress.parquet (index, episode_index, frame_index, progress, delta, advantage,
-centre_distance and centre_cluster (each step's nearest success centre of its task),
-progress_sparse, progress_dense; the last two carry the same SRPO progress so LeRobot's RA-BC
-`--sample_weighting.progress_path=DIR/srpo_progress.parquet` works with either head_mode) and
-DIR/srpo_progress.json. The dataset's own files are never modified. Two streaming passes: (1)
-encode every episode once (per-step features and prefix embeddings are cached on disk, which also
-makes an interrupted run resume), (2) per task, cluster the successes and score every episode with
-the `--progress.method` (`PROGRESS_METHODS`):
-- `aligned` (default): every episode, success or failure, on one scale set by the task's
-  successes (reference-aligned progress, `alignment.py`).
-- `paper`: the SRPO paper's construction (successes against their own video, failures against the
-  nearest success centre); the paper's benchmark protocol and the online trajectory reward.
-"""
+"""The library behind srpo-score (usage and flags: `srpo_lerobot/scripts/score.py`): every frame of
+a dataset scored: encode once (pass 1), success references per task, progress, increments and
+advantages (pass 2)."""
 
 import logging
 import shutil
