@@ -83,11 +83,11 @@ def test_a_finished_run_is_reused_only_with_the_same_settings(monkeypatch, tmp_p
         calls.append((online.keep_failed_groups, online.reference_root, online.heldout_seed))
         out = Path(online.output_dir)
         out.mkdir(parents=True, exist_ok=True)
-        (out / bench.CONFIG_FILE).write_text("{}")
-        (out / bench.LOG_FILE).write_text(json.dumps(fake_log({0: 0.5}, 1)))
+        (out / bench_online.CONFIG_FILE).write_text("{}")
+        (out / bench_online.LOG_FILE).write_text(json.dumps(fake_log({0: 0.5}, 1)))
 
     policy = SimpleNamespace(pretrained_path=tmp_path / "policy")
-    monkeypatch.setattr(bench, "run_online", fake_run_online)
+    monkeypatch.setattr(bench_online, "run_online", fake_run_online)  # the one online stage
     monkeypatch.setattr(bench.PreTrainedConfig, "from_pretrained", lambda path: policy)
     monkeypatch.setattr(bench.OnlineConfig, "__post_init__", lambda self: None)
 

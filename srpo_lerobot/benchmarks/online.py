@@ -316,31 +316,45 @@ def run_method(
         # the one-group setting: the success band alone (see online_layouts for the batch one)
         keep_failed_groups="never",
     )
-    settings = run_settings(online)
+    upstream = ["one_shot", *([f"world_model_{method.video_camera}"] if encoder else [])]
+    return run_online_stage(runner, f"online_{name}_seed{online_seed}", online, upstream)
+
+
+def run_online_stage(
+    runner: StageRunner, name: str, online: OnlineConfig, upstream: list[str]
+) -> list[dict]:
+    """srpo-online as a stage: reused only when every result-deciding setting is the one asked
+    for, resumed when an interrupted run had them; returns the log's first `rounds` rounds."""
+    out = Path(online.output_dir)
     stage = Stage(
-        f"online_{name}_seed{online_seed}",
-        describe("srpo-online", **settings),
+        name,
+        describe("srpo-online", **run_settings(online)),
         out / LOG_FILE,
-        upstream=["one_shot", *([f"world_model_{method.video_camera}"] if encoder else [])],
+        upstream=upstream,
         resume_argv=["--resume=true"],
         partial=out / CONFIG_FILE,
         clear=out,
     )
     runner.run(stage, lambda argv: run_online(replace(online, resume="--resume=true" in argv)))
-    return json.loads((out / LOG_FILE).read_text())[: cfg.rounds]
+    return json.loads((out / LOG_FILE).read_text())[: online.rounds]
+
+
+def check_methods_and_seeds(methods: list[str], known: dict, online_seeds: list[int]) -> None:
+    """The benchmark's --methods are registered and its --online_seeds distinct and non-empty."""
+    unknown = sorted(set(methods) - set(known))
+    if unknown:
+        raise ValueError(f"--methods: unknown {unknown}; choose from {list(known)}")
+    if not online_seeds or len(set(online_seeds)) != len(online_seeds):
+        raise ValueError(
+            f"--online_seeds={online_seeds} needs one or more distinct seeds, e.g. '[0,1,2]'"
+        )
 
 
 @parser.wrap()
 def main(cfg: OnlineBenchConfig) -> None:
     configure_logging()
     stop_on_sigterm()
-    unknown = sorted(set(cfg.methods) - set(METHODS))
-    if unknown:
-        raise ValueError(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
-    if not cfg.online_seeds or len(set(cfg.online_seeds)) != len(cfg.online_seeds):
-        raise ValueError(
-            f"--online_seeds={cfg.online_seeds} needs one or more distinct seeds, e.g. '[0,1,2]'"
-        )
+    check_methods_and_seeds(cfg.methods, METHODS, cfg.online_seeds)
     check_loss_mean_flag(cfg.loss_mean)
     if cfg.window_rounds < 1:
         raise ValueError(f"--window_rounds={cfg.window_rounds} must be >= 1")

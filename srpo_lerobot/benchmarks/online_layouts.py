@@ -18,10 +18,9 @@ reaches X (null if none). Writes bench/results/online_layouts.json and .png. Sta
 only when everything that decides them is unchanged (utils.stages); interrupted runs resume.
 """
 
-import json
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -32,8 +31,9 @@ from sim_xarm7.recording import plan_episode
 from srpo_lerobot.benchmarks.online import (
     PHASES,
     Method,
+    check_methods_and_seeds,
     run_module,
-    run_settings,
+    run_online_stage,
     world_model,
 )
 from srpo_lerobot.rewards.srpo.clusters import ClusterConfig
@@ -41,12 +41,11 @@ from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
 from srpo_lerobot.rl.online.configuration import OnlineConfig
 from srpo_lerobot.rl.online.groups import check_keep_failed_groups
 from srpo_lerobot.rl.online.grpo import check_loss_mean_flag
-from srpo_lerobot.rl.online.loop import CONFIG_FILE, LOG_FILE, run_online
 from srpo_lerobot.utils.atomic_files import write_json_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description
 from srpo_lerobot.utils.paths import POLICY_RECIPES
-from srpo_lerobot.utils.stages import Stage, StageRunner, describe
+from srpo_lerobot.utils.stages import Stage, StageRunner
 from srpo_lerobot.viz.plots import save_figure
 
 FEW_SHOT_RECIPE = POLICY_RECIPES / "srpo_tokens_one_shot.yaml"
@@ -104,13 +103,7 @@ class OnlineLayoutsBenchConfig:
     num_workers: int = 2
 
     def validate(self) -> None:
-        unknown = sorted(set(self.methods) - set(METHODS))
-        if unknown:
-            raise ValueError(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
-        if not self.online_seeds or len(set(self.online_seeds)) != len(self.online_seeds):
-            raise ValueError(
-                f"--online_seeds={self.online_seeds} needs one or more distinct seeds, e.g. '[0,1]'"
-            )
+        check_methods_and_seeds(self.methods, METHODS, self.online_seeds)
         if not 1 <= self.demos <= self.initial_states:
             raise ValueError(
                 f"need 1 <= --demos ({self.demos}) <= --initial_states ({self.initial_states})"
@@ -226,17 +219,8 @@ def run_layouts_method(
         num_workers=cfg.num_workers,
     )
     upstream = ["few_shot", *([f"world_model_{method.video_camera}"] if encoder else [])]
-    stage = Stage(
-        f"online_{name}_seed{online_seed}",
-        describe("srpo-online", **run_settings(online)),
-        out / LOG_FILE,
-        upstream=upstream + (["demos"] if references else []),
-        resume_argv=["--resume=true"],
-        partial=out / CONFIG_FILE,
-        clear=out,
-    )
-    runner.run(stage, lambda argv: run_online(replace(online, resume="--resume=true" in argv)))
-    return json.loads((out / LOG_FILE).read_text())[: cfg.rounds]
+    upstream += ["demos"] if references else []
+    return run_online_stage(runner, f"online_{name}_seed{online_seed}", online, upstream)
 
 
 def plot_heldout_by_round(results: dict, path: Path, levels) -> Path:
