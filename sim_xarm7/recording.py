@@ -7,13 +7,10 @@ in index order, so the dataset depends only on (seed, episode index), never on w
 
 from __future__ import annotations
 
-import ctypes
 import math
 import multiprocessing
 import os
 import signal
-import sys
-import threading
 from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -24,6 +21,7 @@ import numpy as np
 
 from sim_xarm7.experts import MODES, make_expert
 from sim_xarm7.model import CAMERAS, JOINT_NAMES
+from sim_xarm7.processes import exit_with_parent
 from sim_xarm7.tasks import TASKS
 
 ALL_TASKS = "all"
@@ -250,26 +248,8 @@ class EpisodeSimulator:
 _worker_simulator: EpisodeSimulator | None = None
 
 
-def _exit_with_parent(parent_pid: int) -> None:
-    """Die with the main process, so a `kill -9` of srpo-record leaves no worker blocked in a pipe
-    write: the kernel's parent-death signal on Linux, and a pid-polling thread everywhere (the sim
-    imports nothing of srpo_lerobot, whose utils.processes does the same for its sim pool)."""
-    if sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL(None).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            threading.Event().wait(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
-
-
 def _init_worker(image_size: int, fps: int, parent_pid: int) -> None:
-    _exit_with_parent(parent_pid)
+    exit_with_parent(parent_pid)
     # Ctrl-C goes to the whole process group; the main process alone decides how to stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     global _worker_simulator

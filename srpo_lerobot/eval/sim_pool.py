@@ -5,7 +5,7 @@ workers only step MuJoCo and render. Each worker is a fresh interpreter running 
 (`python -m srpo_lerobot.eval.sim_pool FD PARENT_PID SETTINGS`), talking over a socket pair: it
 imports only the sim (seconds, where a spawned copy of the CLI would import LeRobot), shares no EGL
 or thread state with the main process (a fork after rendering can hang), and dies with its parent
-(srpo_lerobot.utils.processes), so a `kill -9` of the command leaves no worker behind.
+(sim_xarm7.processes, shared with srpo-record's workers), so a `kill -9` of the command leaves no worker behind.
 """
 
 from __future__ import annotations
@@ -245,9 +245,9 @@ class SimPool:
 
 if __name__ == "__main__":
     # Import the module under its own name so results unpickle as sim_pool.ChunkResult.
+    from sim_xarm7.processes import exit_with_parent
     from srpo_lerobot.eval.sim_pool import SimSettings as Settings
     from srpo_lerobot.eval.sim_pool import _serve as serve
-    from srpo_lerobot.utils.processes import exit_with_parent
 
     fd, parent_pid, settings = sys.argv[1:4]
     exit_with_parent(int(parent_pid))

@@ -1,4 +1,5 @@
-"""Worker processes that die with their parent, so a `kill -9` of a command leaves no orphans.
+"""Worker processes that die with their parent, so a `kill -9` of a command leaves no orphans
+(srpo-record's sim workers and srpo-eval / srpo-online's sim pool).
 
 A worker blocked in a pipe write or in MuJoCo never notices its parent is gone on its own. On Linux
 the kernel kills it (`prctl(PR_SET_PDEATHSIG, SIGKILL)`); elsewhere, and as a second line where the
