@@ -35,7 +35,7 @@ from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig, fit
 from srpo_lerobot.rl.online.configuration import ADDED_SETTINGS, OnlineConfig
 from srpo_lerobot.rl.online.grpo import check_loss_mean_flag
 from srpo_lerobot.rl.online.loop import CONFIG_FILE, LOG_FILE, run_online
-from srpo_lerobot.scripts.bench import run_cli
+from srpo_lerobot.scripts.bench import run_module
 from srpo_lerobot.utils.atomic_files import write_json_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description
@@ -111,10 +111,6 @@ class OnlineBenchConfig:
     # rounds_to_X reads the trailing mean success over this many rounds.
     window_rounds: int = 5
     num_workers: int = 2
-
-
-def run_module(argv: list[str]) -> None:
-    run_cli(argv[0], argv[1:])
 
 
 def one_shot_checkpoint(cfg: OnlineBenchConfig, task: str, runner: StageRunner) -> Path:

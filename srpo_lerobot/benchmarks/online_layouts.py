@@ -32,7 +32,6 @@ from srpo_lerobot.benchmarks.online import (
     PHASES,
     Method,
     check_methods_and_seeds,
-    run_module,
     run_online_stage,
     world_model,
 )
@@ -41,6 +40,7 @@ from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
 from srpo_lerobot.rl.online.configuration import OnlineConfig
 from srpo_lerobot.rl.online.groups import check_keep_failed_groups
 from srpo_lerobot.rl.online.grpo import check_loss_mean_flag
+from srpo_lerobot.scripts.bench import run_module
 from srpo_lerobot.utils.atomic_files import write_json_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description

@@ -30,7 +30,7 @@ from srpo_lerobot.datasets.episodes import dataset_fingerprint, read_frame_colum
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, load_progress
 from srpo_lerobot.eval.evaluate import EVAL_INFO_FILENAME
 from srpo_lerobot.eval.statistics import wilson_interval
-from srpo_lerobot.scripts.bench import run_cli
+from srpo_lerobot.scripts.bench import run_module
 from srpo_lerobot.training.weighting import AWR_WEIGHTINGS, AWRConfig, awr_frame_weights
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
@@ -107,10 +107,6 @@ def record_and_score(cfg: PolicyBenchConfig, task: str, runner: StageRunner) -> 
     )
     seconds = {stage.name: runner.run(stage, run_module).seconds for stage in (record, score)}
     return dataset, seconds
-
-
-def run_module(argv: list[str]) -> None:
-    run_cli(argv[0], argv[1:])
 
 
 def train_and_eval(

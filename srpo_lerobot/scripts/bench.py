@@ -26,6 +26,11 @@ def run_cli(module: str, args: list[str]) -> None:
     subprocess.run(command, check=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})
 
 
+def run_module(argv: list[str]) -> None:
+    """A stage's command `[module, *args]` (utils.stages work function) through run_cli."""
+    run_cli(argv[0], argv[1:])
+
+
 def main() -> None:
     if len(sys.argv) < 2 or sys.argv[1] not in BENCHMARKS:
         print(f"usage: srpo-bench {{{','.join(BENCHMARKS)}}} [--options]", file=sys.stderr)
