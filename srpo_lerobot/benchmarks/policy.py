@@ -38,7 +38,7 @@ from srpo_lerobot.utils.machine import device_description, recipe_torch_device
 from srpo_lerobot.utils.paths import POLICY_RECIPES, REPO_ROOT
 from srpo_lerobot.utils.stages import Stage, StageRunner
 
-ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc", "rabc")
+ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc", "rabc", "recap")
 DEFAULT_ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc")
 
 

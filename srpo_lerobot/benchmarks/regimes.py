@@ -39,7 +39,7 @@ class RegimesBenchConfig:
     regimes: list[str] = field(default_factory=lambda: list(REGIMES))
     tasks: list[str] = field(default_factory=lambda: ["put_apple", "select_card"])
     arms: list[str] = field(
-        default_factory=lambda: ["bc", "filtered_bc", "awr", DEFAULT_WEIGHTING, "rabc"]
+        default_factory=lambda: ["bc", "filtered_bc", "awr", DEFAULT_WEIGHTING, "rabc", "recap"]
     )
     train_seeds: list[int] = field(default_factory=lambda: [0, 1])
     seed: int = 0

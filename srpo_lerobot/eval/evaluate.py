@@ -33,6 +33,7 @@ from srpo_lerobot.eval.runner import Episode, EpisodeSpec, run_episodes
 from srpo_lerobot.eval.sim_pool import SimPool
 from srpo_lerobot.eval.statistics import aggregate, lerobot_aggregates
 from srpo_lerobot.eval.videos import video_path, write_video_atomically
+from srpo_lerobot.training.advantage_conditioning import indicator_target
 from srpo_lerobot.utils.atomic_files import write_json_atomically
 
 logger = logging.getLogger(__name__)
@@ -150,10 +151,14 @@ def make_env_config(cfg: SRPOEvalConfig, policy_cfg: PreTrainedConfig) -> SimXAr
 
 
 def check_features(policy_cfg: PreTrainedConfig, env_cfg: SimXArm7EnvConfig) -> None:
-    """Every input the policy reads must be an env observation of the same shape, and its
-    action must be the env's; otherwise name both sides."""
+    """Every input the policy reads must be an env observation of the same shape (after the
+    checkpoint's advantage-indicator step, which appends one dimension), and its action must be
+    the env's; otherwise name both sides."""
     env_features = env_to_policy_features(env_cfg)
     env_inputs = {k: tuple(ft.shape) for k, ft in env_features.items() if k != ACTION}
+    widened = indicator_target(policy_cfg.pretrained_path) if policy_cfg.pretrained_path else None
+    if widened in env_inputs:
+        env_inputs[widened] = (env_inputs[widened][0] + 1, *env_inputs[widened][1:])
     policy_inputs = {k: tuple(ft.shape) for k, ft in (policy_cfg.input_features or {}).items()}
     bad = {k: s for k, s in policy_inputs.items() if env_inputs.get(k) != s}
     if bad:

@@ -48,6 +48,14 @@ from srpo_lerobot.datasets.progress_file import (
     load_progress,
     scored_episodes,
 )
+from srpo_lerobot.training.advantage_conditioning import (
+    INDICATOR_KEY,
+    AdvantageIndicatorStep,
+    RECAPConfig,
+    conditioned_feature,
+    make_indicator,
+    with_indicator_dimension,
+)
 from srpo_lerobot.training.checks import (
     DiskFullError,
     TrainingInterrupted,
@@ -90,10 +98,11 @@ class SRPOTrainConfig(TrainPipelineConfig):
 
     dataset: LocalDatasetConfig = field(default_factory=LocalDatasetConfig)
     # Sample weighting, one of srpo_lerobot.training.weighting.WEIGHTINGS: awr, awr_state, awr_trajectory,
-    # bc, filtered_bc, rabc.
+    # bc, filtered_bc, rabc, recap (advantage-conditioned, training.advantage_conditioning).
     weighting: str = DEFAULT_WEIGHTING
     awr: AWRConfig = field(default_factory=AWRConfig)
     rabc: RABCConfig = field(default_factory=RABCConfig)
+    recap: RECAPConfig = field(default_factory=RECAPConfig)
     # Per-frame progress / advantages; defaults to <dataset.root>/srpo_progress.parquet.
     progress_path: Path | None = None
     # Draw frames in proportion to their weight (plain mean loss) instead of weighting the loss
@@ -208,15 +217,38 @@ def select_input_features(cfg: SRPOTrainConfig, meta: LeRobotDatasetMetadata) ->
     cfg.policy.input_features = {key: features[key] for key in cfg.input_features}
 
 
-def make_processors(cfg: SRPOTrainConfig, dataset, device: torch.device):
-    """LeRobot's processors: fresh from dataset stats, or the checkpoint's own when resuming."""
+def widen_for_indicator(cfg: SRPOTrainConfig, meta: LeRobotDatasetMetadata) -> str:
+    """recap: the policy's state input one dimension wider than the dataset's (the indicator);
+    returns that feature. Derived from the dataset each time, so a resumed run agrees."""
+    if not cfg.policy.input_features:
+        cfg.policy.input_features = {
+            key: feature
+            for key, feature in dataset_to_policy_features(meta.features).items()
+            if key.startswith(OBS_PREFIX)
+        }
+    target = conditioned_feature(cfg.policy.input_features)
+    base_dim = meta.features[target]["shape"][0]
+    cfg.policy.input_features = with_indicator_dimension(
+        cfg.policy.input_features, target, base_dim
+    )
+    return target
+
+
+def make_processors(cfg: SRPOTrainConfig, dataset, device: torch.device, indicator_target=None):
+    """LeRobot's processors: fresh from dataset stats (plus recap's indicator step after
+    normalisation), or the checkpoint's own when resuming."""
     if cfg.resume:
         return make_pre_post_processors(
             cfg.policy,
             pretrained_path=str(cfg.policy.pretrained_path),
             preprocessor_overrides={"device_processor": {"device": device.type}},
         )
-    return make_pre_post_processors(cfg.policy, dataset_stats=dataset.meta.stats)
+    preprocessor, postprocessor = make_pre_post_processors(
+        cfg.policy, dataset_stats=dataset.meta.stats
+    )
+    if indicator_target is not None:
+        preprocessor.steps.append(AdvantageIndicatorStep(target=indicator_target))
+    return preprocessor, postprocessor
 
 
 def save_checkpoint_atomically(checkpoint_dir: Path, **checkpoint) -> None:
@@ -282,22 +314,27 @@ def _train(cfg: SRPOTrainConfig) -> Path:
         check_rename_map(cfg.rename_map, meta)
     select_input_features(cfg, renamed_metadata(meta, cfg.rename_map))
     dataset = make_renamed_dataset(cfg, cfg.rename_map) if cfg.rename_map else make_dataset(cfg)
+    indicator_target = None
+    if weighting.conditions_on_advantage:
+        indicator_target = widen_for_indicator(cfg, renamed_metadata(meta, cfg.rename_map))
     policy = make_policy(cfg.policy, ds_meta=dataset.meta)
     install_frames_reader(dataset, policy.config, cfg.rename_map)
-    preprocessor, postprocessor = make_processors(cfg, dataset, device)
+    preprocessor, postprocessor = make_processors(cfg, dataset, device, indicator_target)
     optimizer, lr_scheduler = make_optimizer_and_scheduler(cfg, policy)
-    weighter = weighting.make(
-        WeightingContext(
-            meta=meta,
-            progress_path=Path(cfg.progress_path),
-            chunk_size=len(policy.config.action_delta_indices),
-            device=device,
-            awr=cfg.awr,
-            rabc=cfg.rabc,
-        )
+    ctx = WeightingContext(
+        meta=meta,
+        progress_path=Path(cfg.progress_path),
+        chunk_size=len(policy.config.action_delta_indices),
+        device=device,
+        awr=cfg.awr,
+        rabc=cfg.rabc,
     )
+    weighter = weighting.make(ctx)
+    indicator = make_indicator(ctx, cfg.recap, cfg.seed) if indicator_target else None
     if is_main:
         logging.info(f"weighting {cfg.weighting}: {weighter.get_stats()}")
+        if indicator is not None:
+            logging.info(f"advantage indicator on {indicator_target}: {indicator.get_stats()}")
         warn_on_progress_mismatch(cfg.weighting, Path(cfg.progress_path), meta, policy.config)
 
     step = 0
@@ -366,6 +403,8 @@ def _train(cfg: SRPOTrainConfig) -> Path:
     while step < cfg.steps:
         batch = next(dl_iter)
         weights, _ = weighter.compute_batch_weights(batch)
+        if indicator is not None:
+            batch[INDICATOR_KEY] = indicator.batch_values(batch["index"], step)
         for key in dataset.meta.camera_keys:
             if key in batch and batch[key].dtype == torch.uint8:
                 batch[key] = batch[key].to(torch.float32) / 255.0

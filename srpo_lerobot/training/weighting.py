@@ -4,7 +4,8 @@ Registry `WEIGHTINGS`: `awr` (SRPO advantages, one-step AWR), `awr_state` (the s
 divided by each state's partition Z(s), estimated from neighbouring episodes), `awr_trajectory`
 (AWR on each episode's SRPO reward, the online stage's reward used offline), `bc` (all frames,
 weight 1), `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for
-comparison).
+comparison); `recap` weighs every frame 1 and conditions the policy on a binary advantage
+instead (training.advantage_conditioning).
 Every weighter implements LeRobot's `SampleWeighter` interface, so the trainer treats them alike.
 """
 
@@ -262,6 +263,31 @@ def state_partition(
     return partition
 
 
+def state_relative_ratio(
+    progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
+) -> np.ndarray:
+    """awr_state's unclipped weight exp(A_t / beta) / Z(s_t): the frame's SRPO advantage against
+    what neighbouring episodes do in the same state (`progress` sorted by `index`)."""
+    # exp(A / beta) unclipped (clipping before dividing by Z(s) would cap the contrast within
+    # a state); the exponent is capped only so that sums of weights stay finite
+    unclipped = np.exp(np.minimum(step_advantages(progress) / awr.beta, 50.0))
+    if STATE_FEATURES[0] not in meta.features:
+        raise ValueError(
+            f"awr_state and recap need an `{STATE_FEATURES[0]}` feature, which the dataset at "
+            f"{meta.root} lacks; use --weighting=awr."
+        )
+    # the frames the progress file scores (all, or some whole episodes), sorted by `index`
+    all_frames = np.sort(dataset_frames(meta)[0])
+    rows = np.searchsorted(all_frames, progress["index"].to_numpy())
+    partition = state_partition(
+        unclipped,
+        state_features(meta)[rows],
+        progress["episode_index"].to_numpy(),
+        awr.state_neighbours,
+    )
+    return unclipped / partition
+
+
 AWR_WEIGHTINGS = ("awr", "awr_state", "awr_trajectory")
 # The weighting srpo-train uses unless told otherwise (docs/benchmarks/policy.md says why).
 DEFAULT_WEIGHTING = "awr_state"
@@ -275,24 +301,7 @@ def awr_frame_weights(
     if name == "awr_trajectory":
         return awr_weights(trajectory_advantages(progress), awr.trajectory_beta, awr.max_weight)
     if name == "awr_state":
-        # exp(A / beta) unclipped (clipping before dividing by Z(s) would cap the contrast within
-        # a state); the exponent is capped only so that sums of weights stay finite
-        unclipped = np.exp(np.minimum(step_advantages(progress) / awr.beta, 50.0))
-        if STATE_FEATURES[0] not in meta.features:
-            raise ValueError(
-                f"--weighting=awr_state needs an `{STATE_FEATURES[0]}` feature, which the dataset "
-                f"at {meta.root} lacks; use --weighting=awr."
-            )
-        # the frames the progress file scores (all, or some whole episodes), sorted by `index`
-        all_frames = np.sort(dataset_frames(meta)[0])
-        rows = np.searchsorted(all_frames, progress["index"].to_numpy())
-        partition = state_partition(
-            unclipped,
-            state_features(meta)[rows],
-            progress["episode_index"].to_numpy(),
-            awr.state_neighbours,
-        )
-        return np.minimum(unclipped / partition, awr.max_weight)
+        return np.minimum(state_relative_ratio(progress, awr, meta), awr.max_weight)
     return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)
 
 
@@ -338,6 +347,9 @@ class Weighting:
     fixed_per_frame: bool = True
     # Reads the progress file (then trains on the episodes it scores only).
     reads_progress: bool = True
+    # Conditions the policy on a good / not-good advantage input instead of weighting
+    # (training.advantage_conditioning, RECAP); its frames all weigh 1.
+    conditions_on_advantage: bool = False
 
 
 WEIGHTINGS: dict[str, Weighting] = {
@@ -347,6 +359,7 @@ WEIGHTINGS: dict[str, Weighting] = {
     "bc": Weighting(make_uniform, reads_progress=False),
     "filtered_bc": Weighting(make_uniform, successes_only=True, reads_progress=False),
     "rabc": Weighting(make_rabc, fixed_per_frame=False),  # weights from each batch's chunks
+    "recap": Weighting(make_uniform, conditions_on_advantage=True),
 }
 
 
