@@ -50,3 +50,34 @@ def test_unknown_regime_is_refused(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="clean_only"):
         regimes.main()
     assert not any(tmp_path.iterdir())
+
+
+def test_goals_compare_the_default_with_filtered_bc_per_regime():
+    def arm(rate, lo, hi, steps):
+        return {"success_rate": rate, "ci95": [lo, hi], "mean_steps_to_success": steps}
+
+    default = regimes.DEFAULT_WEIGHTING
+    results = {
+        "scarce": {
+            "put_apple": {default: arm(0.8, 0.7, 0.9, 90), "filtered_bc": arm(0.5, 0.4, 0.6, 90)},
+            "select_card": {default: arm(0.6, 0.5, 0.7, 90), "filtered_bc": arm(0.5, 0.4, 0.6, 90)},
+        },
+        "operator": {
+            "put_apple": {
+                default: arm(0.8, 0.7, 0.9, 80),
+                "filtered_bc": arm(0.85, 0.75, 0.9, 100),
+            },
+            "select_card": {
+                default: arm(0.7, 0.6, 0.8, 79),
+                "filtered_bc": arm(0.9, 0.8, 0.95, 100),
+            },
+        },
+        "paper_mix": {"put_apple": {default: arm(0.9, 0.8, 0.95, 80)}},
+    }
+    verdict = regimes.goals(results)
+    assert verdict["scarce"]["put_apple"] == {f"{default}_above_filtered_bc_disjoint_ci": True}
+    assert verdict["scarce"]["select_card"] == {f"{default}_above_filtered_bc_disjoint_ci": False}
+    name = f"{default}_steps_at_most_0.8x_filtered_bc_and_success_not_below"
+    assert verdict["operator"]["put_apple"] == {name: True}
+    assert verdict["operator"]["select_card"] == {name: False}  # faster, but less sure
+    assert "paper_mix" not in verdict

@@ -89,6 +89,34 @@ def collect(policy_results: dict, arms: list[str]) -> dict:
     }
 
 
+def goals(results: dict, default: str = DEFAULT_WEIGHTING) -> dict:
+    """The issue's goals per regime and task, where both the default and filtered BC were run:
+    scarce, the default above filtered BC with disjoint 95 % intervals; operator, mean steps to
+    success at most 0.8x filtered BC's with success not below filtered BC's lower bound."""
+    verdict: dict = {}
+    for regime, tasks in results.items():
+        for task, arms in tasks.items():
+            if default not in arms or "filtered_bc" not in arms:
+                continue
+            ours, fbc = arms[default], arms["filtered_bc"]
+            if regime == "scarce":
+                ok = ours["ci95"][0] > fbc["ci95"][1]
+                name = f"{default}_above_filtered_bc_disjoint_ci"
+            elif regime == "operator":
+                steps, fbc_steps = ours["mean_steps_to_success"], fbc["mean_steps_to_success"]
+                ok = (
+                    steps is not None
+                    and fbc_steps is not None
+                    and steps <= 0.8 * fbc_steps
+                    and ours["success_rate"] >= fbc["ci95"][0]
+                )
+                name = f"{default}_steps_at_most_0.8x_filtered_bc_and_success_not_below"
+            else:
+                continue
+            verdict.setdefault(regime, {}).setdefault(task, {})[name] = bool(ok)
+    return verdict
+
+
 def markdown(results: dict) -> str:
     lines = [
         "| regime | task | arm | success [95 % Wilson] | episodes | mean steps to success |",
@@ -124,6 +152,7 @@ def main(cfg: RegimesBenchConfig) -> None:
         "_meta": {
             "command": command,
             "default_weighting": DEFAULT_WEIGHTING,
+            "goals": goals(results),
             "recipes": {r: None if REGIMES[r] is None else REGIMES[r].name for r in cfg.regimes},
             "policy_recipe": cfg.policy_recipe.name,
             "score_args": cfg.score_args,
@@ -131,7 +160,14 @@ def main(cfg: RegimesBenchConfig) -> None:
         },
     }
     write_json_atomically(cfg.output, payload)
-    write_text_atomically(cfg.output.with_suffix(".md"), markdown(results))
+    verdicts = [
+        f"- {regime} {task}: {name}: {'yes' if ok else 'NO'}"
+        for regime, tasks in payload["_meta"]["goals"].items()
+        for task, checks in tasks.items()
+        for name, ok in checks.items()
+    ]
+    table = markdown(results) + ("\nGoals:\n\n" + "\n".join(verdicts) + "\n" if verdicts else "")
+    write_text_atomically(cfg.output.with_suffix(".md"), table)
     plot_regimes(results, cfg.output.with_suffix(".png"))
     print(f"wrote {cfg.output} (+ .md, .png)")
 
