@@ -172,3 +172,18 @@ def test_srpo_eval_runs_a_recap_checkpoint_and_refuses_one_without_its_step(tmp_
     preprocessor.save_pretrained(checkpoint)
     info = evaluate(eval_config(checkpoint, tmp_path / "eval_recap", num_episodes=1))
     assert info["aggregated"]["num_episodes"] == 1
+
+
+def test_srpo_weights_shows_recaps_indicator_beside_the_unit_weights(dataset_root):
+    from srpo_lerobot.training.weights_file import INDICATOR_COLUMN, frame_weights, summarise
+
+    meta = LeRobotDatasetMetadata("local/synthetic", root=dataset_root)
+    ctx = WeightingContext(meta, dataset_root / PROGRESS_FILENAME, 4, torch.device("cpu"),
+                           AWRConfig(), RABCConfig())  # fmt: skip
+    frames = frame_weights("recap", ctx, RECAPConfig(quantile=0.5))
+    assert (frames["weight"] == 1.0).all()
+    expected = np.repeat([1.0 if ok else -1.0 for ok in SUCCESS], EPISODE_LENGTH)
+    np.testing.assert_array_equal(frames[INDICATOR_COLUMN].to_numpy(), expected)
+    summary = summarise(frames, meta)
+    assert summary["good_share_of_failed_frames"] == 0.0
+    assert summary["good_share_of_successful_frames"] == 1.0

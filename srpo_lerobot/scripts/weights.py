@@ -4,7 +4,8 @@
     srpo-weights --dataset.root=DIR --weighting=rabc --chunk_size=10 --output=rabc.parquet
 
 The file holds `index, episode_index, frame_index, weight` (the weights srpo-train would use with
-the same --weighting, --awr.* and --rabc.* flags; 0 where a weighting leaves a frame out).
+the same --weighting, --awr.*, --rabc.* and --recap.* flags; 0 where a weighting leaves a frame
+out); for --weighting=recap also `advantage_indicator`, the +1 / -1 input each frame trains with.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import torch
 from lerobot.datasets import LeRobotDatasetMetadata
 
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, ProgressFileError
+from srpo_lerobot.training.advantage_conditioning import RECAPConfig
 from srpo_lerobot.training.weighting import (
     DEFAULT_WEIGHTING,
     AWRConfig,
@@ -41,6 +43,7 @@ class WeightsConfig:
     weighting: str = DEFAULT_WEIGHTING
     awr: AWRConfig = field(default_factory=AWRConfig)
     rabc: RABCConfig = field(default_factory=RABCConfig)
+    recap: RECAPConfig = field(default_factory=RECAPConfig)
     # The policy's action chunk (rabc compares progress this many frames ahead).
     chunk_size: int = 10
     # The progress file (default: DIR/srpo_progress.parquet, as srpo-score writes it).
@@ -67,7 +70,7 @@ def main() -> None:
             awr=cfg.awr,
             rabc=cfg.rabc,
         )
-        frames = frame_weights(cfg.weighting, ctx)
+        frames = frame_weights(cfg.weighting, ctx, cfg.recap)
     except (ProgressFileError, ValueError, FileNotFoundError) as error:
         sys.exit(f"srpo-weights: error: {error}")
     path = write_weights(frames, cfg.output)

@@ -13,6 +13,7 @@ import torch
 from lerobot.datasets import LeRobotDatasetMetadata
 
 from srpo_lerobot.datasets.progress_file import dataset_frames
+from srpo_lerobot.training.advantage_conditioning import RECAPConfig, make_indicator
 from srpo_lerobot.training.weighting import (
     WeightingContext,
     effective_sample_size,
@@ -22,12 +23,17 @@ from srpo_lerobot.training.weighting import (
 from srpo_lerobot.utils.atomic_files import atomic_path
 
 WEIGHT_COLUMNS = ("index", "episode_index", "frame_index", "weight")
+# recap's column: the good (+1) / not good (-1) input each frame trains with (before dropout)
+INDICATOR_COLUMN = "advantage_indicator"
 
 
-def frame_weights(name: str, ctx: WeightingContext) -> pd.DataFrame:
+def frame_weights(
+    name: str, ctx: WeightingContext, recap: RECAPConfig | None = None
+) -> pd.DataFrame:
     """`index, episode_index, frame_index, weight` for every frame of the dataset, as srpo-train
     would weigh them with `--weighting=name` (0 for the frames a weighting leaves out; rabc's
-    batch-normalised weights computed over the whole dataset as one batch)."""
+    batch-normalised weights computed over the whole dataset as one batch); for recap also each
+    frame's advantage indicator."""
     weighting = get_weighting(name)
     index, episode_index = dataset_frames(ctx.meta)
     starts = dict(
@@ -44,7 +50,7 @@ def frame_weights(name: str, ctx: WeightingContext) -> pd.DataFrame:
         weights = batch_weights.detach().cpu().numpy().astype(np.float64)
     if weighting.successes_only:
         weights = np.where(np.isin(episode_index, success_episodes(ctx.meta)), weights, 0.0)
-    return pd.DataFrame(
+    frames = pd.DataFrame(
         {
             "index": index,
             "episode_index": episode_index,
@@ -52,6 +58,10 @@ def frame_weights(name: str, ctx: WeightingContext) -> pd.DataFrame:
             "weight": weights,
         }
     )
+    if weighting.conditions_on_advantage:
+        indicator = make_indicator(ctx, recap or RECAPConfig(), seed=0)
+        frames[INDICATOR_COLUMN] = indicator.table[torch.as_tensor(index)].numpy()
+    return frames
 
 
 def summarise(frames: pd.DataFrame, meta: LeRobotDatasetMetadata) -> dict:
@@ -66,12 +76,24 @@ def summarise(frames: pd.DataFrame, meta: LeRobotDatasetMetadata) -> dict:
         ok = dict(zip(meta.episodes["episode_index"], meta.episodes["success"], strict=True))
         failed = ~frames["episode_index"].map(ok).astype(bool).to_numpy()
         summary["weight_share_of_failed_episodes"] = float(weights[failed].sum() / weights.sum())
+        if INDICATOR_COLUMN in frames:
+            good = frames[INDICATOR_COLUMN].to_numpy() > 0
+            summary["good_share_of_failed_frames"] = (
+                float(good[failed].mean()) if failed.any() else 0.0
+            )
+            summary["good_share_of_successful_frames"] = (
+                float(good[~failed].mean()) if (~failed).any() else 0.0
+            )
     return summary
 
 
 def write_weights(frames: pd.DataFrame, path: Path) -> Path:
     with atomic_path(path) as tmp:
         pq.write_table(
-            pa.Table.from_pandas(frames[list(WEIGHT_COLUMNS)], preserve_index=False), tmp
+            pa.Table.from_pandas(
+                frames[[c for c in (*WEIGHT_COLUMNS, INDICATOR_COLUMN) if c in frames]],
+                preserve_index=False,
+            ),
+            tmp,
         )
     return Path(path)
