@@ -110,3 +110,31 @@ def test_a_rerun_arm_replaces_only_itself_and_only_on_the_same_recording(tmp_pat
     assert analysis["put_apple"] == {"dataset_fingerprint": "aa", "record_s": 1.0, "score_s": 2.0}
     with pytest.raises(ValueError, match="another recording"):
         bench_policy.merge_with_earlier(output, new, {"put_apple": {"dataset_fingerprint": "bb"}})
+
+
+def test_failure_weight_by_sim_progress_compares_advancing_with_other_failure_frames():
+    import pandas as pd
+
+    # one failed episode of 6 frames whose truth advances at frame 3, one success
+    frames = pd.DataFrame(
+        {
+            "index": range(9),
+            "episode_index": [0] * 6 + [1] * 3,
+            "success": [False] * 6 + [True] * 3,
+            "weight": [2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 5.0, 5.0, 5.0],
+        }
+    )
+    truth = pd.DataFrame(
+        {"index": range(9), "sim.progress": [[0.0]] * 3 + [[0.5]] * 3 + [[0.0], [0.5], [1.0]]}
+    )
+    out = bench_policy.failure_weight_by_sim_progress(frames, truth, horizon=1)
+    # frame 2 advances (0 -> 0.5 next step); frames 0, 1, 3, 4, 5 do not
+    assert out["advancing_frames"] == 1 and out["other_frames"] == 5
+    assert out["mean_weight_advancing"] == 2.0
+    assert out["mean_weight_other"] == pytest.approx(7 / 5)
+    assert out["ratio"] == pytest.approx(2.0 / 1.4)
+
+
+def test_awr_config_of_reads_the_benchmarks_awr_train_flags():
+    cfg = bench_policy.awr_config_of(["--steps=10", "--awr.beta=0.5", "--awr.state_neighbours=7"])
+    assert (cfg.beta, cfg.state_neighbours, cfg.max_weight) == (0.5, 7, 20.0)

@@ -14,6 +14,7 @@ whether AWR can beat BC.
 Writes bench/results/policy.json and bench/results/policy.md.
 """
 
+import dataclasses
 import json
 import os
 import sys
@@ -158,13 +159,24 @@ def final_stages(info: dict) -> dict[str, int]:
     return {str(k): int(v) for k, v in stages.value_counts().sort_index().items()}
 
 
-def frames_with_weights(dataset: Path, arm: str) -> pd.DataFrame:
+def awr_config_of(train_args: list[str]) -> AWRConfig:
+    """The AWRConfig srpo-train builds from the benchmark's `--awr.*` train flags."""
+    fields = {f.name: f.type for f in dataclasses.fields(AWRConfig)}
+    given = {}
+    for arg in train_args:
+        name, _, value = arg.removeprefix("--awr.").partition("=")
+        if arg.startswith("--awr.") and name in fields:
+            given[name] = int(value) if name == "state_neighbours" else float(value)
+    return AWRConfig(**given)
+
+
+def frames_with_weights(dataset: Path, arm: str, awr: AWRConfig | None = None) -> pd.DataFrame:
     """The progress file's frames with their episode's mode and outcome and the arm's AWR weight."""
     meta = LeRobotDatasetMetadata(f"local/{dataset.name}", root=dataset)
     progress = load_progress(dataset / PROGRESS_FILENAME, meta)
     episodes = meta.episodes.to_pandas()[["episode_index", "expert_mode", "success"]]
     frames = progress.merge(episodes, on="episode_index")
-    frames["weight"] = awr_frame_weights(arm, frames, AWRConfig(), meta)
+    frames["weight"] = awr_frame_weights(arm, frames, awr or AWRConfig(), meta)
     return frames
 
 
@@ -215,6 +227,32 @@ def weights_by_stage(frames: pd.DataFrame, truth: pd.DataFrame, task: str) -> di
     stage = np.minimum((progress * (len(stages) - 1)).astype(int), len(stages) - 2)
     return {
         stages[k]: float(frames["weight"].to_numpy()[stage == k].mean()) for k in np.unique(stage)
+    }
+
+
+def failure_weight_by_sim_progress(
+    frames: pd.DataFrame, truth: pd.DataFrame, horizon: int = 10
+) -> dict[str, float]:
+    """Mean weight of failed episodes' frames that advance the sim's ground-truth stage within
+    `horizon` steps vs those that do not: how well the progress model tells a failure's useful
+    motion from the rest (1.0 = not at all), which decides whether failures help or hurt."""
+    frames = frames.merge(truth, on="index").sort_values("index")
+    truth_now = np.asarray(frames["sim.progress"].tolist(), dtype=float).reshape(-1)
+    frames = frames.assign(truth=truth_now)
+    by_episode = frames.groupby("episode_index")["truth"]
+    ahead = by_episode.shift(-horizon).fillna(by_episode.transform("last"))
+    advancing = (ahead - frames["truth"] > 0).to_numpy()
+    failed = ~frames["success"].to_numpy().astype(bool)
+    weight = frames["weight"].to_numpy()
+    moving, still = weight[failed & advancing], weight[failed & ~advancing]
+    return {
+        "advancing_frames": len(moving),
+        "other_frames": len(still),
+        "mean_weight_advancing": float(moving.mean()) if len(moving) else float("nan"),
+        "mean_weight_other": float(still.mean()) if len(still) else float("nan"),
+        "ratio": float(moving.mean() / still.mean())
+        if len(moving) and len(still)
+        else float("nan"),
     }
 
 
@@ -330,13 +368,16 @@ def main(cfg: PolicyBenchConfig) -> None:
         analysis[task] = {"command": command}
         truth = sim_progress(dataset)
         for arm in AWR_WEIGHTINGS:
-            frames = frames_with_weights(dataset, arm)
+            frames = frames_with_weights(dataset, arm, awr_config_of(cfg.train_args))
             analysis[task][f"{arm}_weights_by_expert_mode"] = weights_by_mode(frames)
             analysis[task][f"{arm}_weight_share_of_failed_episodes"] = float(
                 frames.loc[~frames["success"], "weight"].sum() / frames["weight"].sum()
             )
             analysis[task][f"{arm}_weight_of_successes_by_sim_stage"] = weights_by_stage(
                 frames, truth, task
+            )
+            analysis[task][f"{arm}_failure_weight_by_sim_progress"] = (
+                failure_weight_by_sim_progress(frames, truth)
             )
         analysis[task] |= {
             "dataset_fingerprint": dataset_fingerprint(
