@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 
 import pytest
@@ -81,3 +82,12 @@ def test_goals_compare_the_default_with_filtered_bc_per_regime():
     assert verdict["operator"]["put_apple"] == {name: True}
     assert verdict["operator"]["select_card"] == {name: False}  # faster, but less sure
     assert "paper_mix" not in verdict
+
+
+def test_a_later_run_keeps_the_other_regimes_with_their_commands(tmp_path):
+    output = tmp_path / "regimes.json"
+    first, _ = regimes.merge_with_earlier(output, {"scarce": {"put_apple": {}}}, "cmd scarce")
+    output.write_text(json.dumps({**first, "_meta": {"commands": {"scarce": "cmd scarce"}}}))
+    merged, commands = regimes.merge_with_earlier(output, {"operator": {"put_apple": {}}}, "cmd op")
+    assert set(merged) == {"scarce", "operator"}
+    assert commands == {"scarce": "cmd scarce", "operator": "cmd op"}

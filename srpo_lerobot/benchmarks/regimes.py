@@ -89,6 +89,17 @@ def collect(policy_results: dict, arms: list[str]) -> dict:
     }
 
 
+def merge_with_earlier(output: Path, results: dict, command: str) -> tuple[dict, dict]:
+    """Keep the regimes an earlier run of this file measured (one regime, task set or arm set at
+    a time), each with the command that measured it; a regime run again is replaced whole."""
+    earlier = json.loads(output.read_text()) if output.is_file() else {}
+    meta = earlier.pop("_meta", {})
+    commands = {r: meta.get("commands", {}).get(r, meta.get("command")) for r in earlier}
+    merged = {**earlier, **results}
+    commands |= dict.fromkeys(results, command)
+    return merged, commands
+
+
 def goals(results: dict, default: str = DEFAULT_WEIGHTING) -> dict:
     """The issue's goals per regime and task, where both the default and filtered BC were run:
     scarce, the default above filtered BC with disjoint 95 % intervals; operator, mean steps to
@@ -147,13 +158,15 @@ def main(cfg: RegimesBenchConfig) -> None:
         run_cli("srpo_lerobot.scripts.bench", policy_bench_args(cfg, regime))
         policy_file = cfg.work_dir / regime / "policy.json"
         results[regime] = collect(json.loads(policy_file.read_text()), cfg.arms)
+    results, commands = merge_with_earlier(cfg.output, results, command)
     payload = {
         **results,
         "_meta": {
             "command": command,
+            "commands": commands,
             "default_weighting": DEFAULT_WEIGHTING,
             "goals": goals(results),
-            "recipes": {r: None if REGIMES[r] is None else REGIMES[r].name for r in cfg.regimes},
+            "recipes": {r: None if REGIMES[r] is None else REGIMES[r].name for r in results},
             "policy_recipe": cfg.policy_recipe.name,
             "score_args": cfg.score_args,
             "device": device_description(recipe_torch_device(cfg.policy_recipe, cfg.train_args)),
