@@ -31,7 +31,8 @@ REGIMES: dict[str, Path | None] = {
     "scarce": DATASET_RECIPES / "scarce.yaml",
     "operator": DATASET_RECIPES / "operator.yaml",
 }
-ARM_KEYS = ("success_rate", "ci95", "n_episodes", "seeds", "mean_steps_to_success", "wall_time_s")
+ARM_KEYS = ("success_rate", "ci95", "n_episodes", "seeds", "mean_steps_to_success", "wall_time_s",
+            "success_by_seed", "final_stages")  # fmt: skip
 
 
 @dataclass
@@ -153,11 +154,18 @@ def main(cfg: RegimesBenchConfig) -> None:
     if unknown:
         raise ValueError(f"--regimes: unknown {unknown}; choose from {list(REGIMES)}")
     command = "srpo-bench regimes " + " ".join(sys.argv[1:])
-    results = {}
+    results, analysis = {}, {}
     for regime in cfg.regimes:
         run_cli("srpo_lerobot.scripts.bench", policy_bench_args(cfg, regime))
-        policy_file = cfg.work_dir / regime / "policy.json"
-        results[regime] = collect(json.loads(policy_file.read_text()), cfg.arms)
+        policy_file = json.loads((cfg.work_dir / regime / "policy.json").read_text())
+        results[regime] = collect(policy_file, cfg.arms)
+        # where each AWR arm's weight went (per expert mode, per sim stage, on failures)
+        analysis[regime] = policy_file["_meta"].get("analysis", {})
+    earlier_analysis = (
+        json.loads(cfg.output.read_text()).get("_meta", {}).get("analysis", {})
+        if cfg.output.is_file()
+        else {}
+    )
     results, commands = merge_with_earlier(cfg.output, results, command)
     payload = {
         **results,
@@ -170,6 +178,7 @@ def main(cfg: RegimesBenchConfig) -> None:
             "policy_recipe": cfg.policy_recipe.name,
             "score_args": cfg.score_args,
             "device": device_description(recipe_torch_device(cfg.policy_recipe, cfg.train_args)),
+            "analysis": {r: {**earlier_analysis, **analysis}.get(r, {}) for r in results},
         },
     }
     write_json_atomically(cfg.output, payload)
