@@ -246,3 +246,15 @@ def test_a_failed_round_is_finished_by_the_rerun(first_run, tmp_path, monkeypatc
     rounds = json.loads((out / "retrain_history.json").read_text())["rounds"]
     assert [r["round"] for r in rounds] == [0, 1] and rounds[1]["train_step"] == 2 * STEPS
     assert (merged / PROGRESS_FILENAME).stat().st_mtime_ns == scored
+
+
+def test_a_decayed_cosine_schedule_is_named_with_what_to_do_instead():
+    from srpo_lerobot.pipelines.retrain import exhausted_schedule
+
+    cosine = {"scheduler": {"type": "cosine_decay_with_warmup", "num_decay_steps": 8000,
+                            "decay_lr": 3e-6, "peak_lr": 3e-4}}  # fmt: skip
+    message = exhausted_schedule(cosine, 8000)
+    assert "decay_lr=3e-06, 1.0% of the peak" in message
+    assert "Retrain on the round's merged dataset with srpo-train" in message
+    assert exhausted_schedule(cosine, 4000) is None  # still decaying: it learns
+    assert exhausted_schedule({"scheduler": None}, 8000) is None  # constant rate (ACT's preset)

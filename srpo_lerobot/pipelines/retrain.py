@@ -236,6 +236,27 @@ def training_episodes(previous: Path, previous_dataset: Path, dataset: Path) -> 
     return "[" + ",".join(map(str, [*episodes, *range(start, stop)])) + "]"
 
 
+def exhausted_schedule(train_config: dict, step: int) -> str | None:
+    """Why a continued run would barely learn: its cosine schedule already decayed to the floor
+    (LeRobot keeps decay_lr after num_decay_steps, and a resumed run cannot restart it); else
+    None."""
+    scheduler = train_config.get("scheduler") or {}
+    if scheduler.get("type") != "cosine_decay_with_warmup":
+        return None
+    decay_steps, floor, peak = (
+        scheduler.get(k) for k in ("num_decay_steps", "decay_lr", "peak_lr")
+    )
+    if decay_steps is None or step < decay_steps or not peak:
+        return None
+    return (
+        f"the previous run's cosine schedule ended at step {decay_steps} (it is at step {step}), "
+        f"so every step of this round trains at decay_lr={floor:g}, {floor / peak:.1%} of the "
+        f"peak {peak:g}: a resumed run cannot restart it (LeRobot fits num_decay_steps into the "
+        "run's --steps). Retrain on the round's merged dataset with srpo-train (a fresh "
+        "schedule), or start from a recipe with a constant learning rate"
+    )
+
+
 def train(
     cfg: SRPORetrainConfig,
     previous: Path,
@@ -246,6 +267,10 @@ def train(
 ) -> Path:
     """Continue the srpo-train run of `previous` on `dataset` for `cfg.steps` more steps."""
     target_step = training_step(previous) + cfg.steps
+    train_config = json.loads((previous / TRAIN_CONFIG_NAME).read_text())
+    warning = exhausted_schedule(train_config, training_step(previous))
+    if warning:
+        logger.warning("srpo-retrain: %s", warning)
     checkpoint = output_dir / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
     args = [
         f"--config_path={previous / TRAIN_CONFIG_NAME}",
