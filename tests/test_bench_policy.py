@@ -138,3 +138,22 @@ def test_failure_weight_by_sim_progress_compares_advancing_with_other_failure_fr
 def test_awr_config_of_reads_the_benchmarks_awr_train_flags():
     cfg = bench_policy.awr_config_of(["--steps=10", "--awr.beta=0.5", "--awr.state_neighbours=7"])
     assert (cfg.beta, cfg.state_neighbours, cfg.max_weight) == (0.5, 7, 20.0)
+
+
+def test_failure_peaks_compare_where_progress_and_truth_peak():
+    import pandas as pd
+
+    frames = pd.DataFrame(
+        {
+            "index": range(8),
+            "episode_index": [0] * 4 + [1] * 4,
+            "success": [False] * 4 + [True] * 4,
+            "expert_mode": ["stall"] * 4 + ["clean"] * 4,
+            "progress": [0.1, 0.2, 0.3, 0.4, 0.0, 0.3, 0.6, 1.0],
+        }
+    )
+    truth = pd.DataFrame({"index": range(8), "sim.progress": [[0.0], [0.5], [0.5], [0.5]] * 2})
+    peaks = bench_policy.failure_peaks_by_mode(frames, truth)
+    assert list(peaks) == ["stall"]  # failures only
+    assert peaks["stall"] == {"episodes": 1, "mean_length": 4.0, "progress_peak_step": 3.0,
+                              "truth_peak_step": 1.0}  # fmt: skip

@@ -256,6 +256,24 @@ def failure_weight_by_sim_progress(
     }
 
 
+def failure_peaks_by_mode(frames: pd.DataFrame, truth: pd.DataFrame) -> dict[str, dict]:
+    """Per failure mode, the mean step at which an episode's progress peaks and at which its
+    ground-truth stage does: a progress curve that follows a failure peaks where it fails; one
+    that creeps up with time peaks near the end whatever happened."""
+    frames = frames.merge(truth, on="index").sort_values("index")
+    frames = frames.assign(truth=np.asarray(frames["sim.progress"].tolist(), float).reshape(-1))
+    peaks = {}
+    for mode, group in frames[~frames["success"].astype(bool)].groupby("expert_mode"):
+        by_episode = [e for _, e in group.groupby("episode_index")]
+        peaks[str(mode)] = {
+            "episodes": len(by_episode),
+            "mean_length": float(np.mean([len(e) for e in by_episode])),
+            "progress_peak_step": float(np.mean([e["progress"].argmax() for e in by_episode])),
+            "truth_peak_step": float(np.mean([e["truth"].argmax() for e in by_episode])),
+        }
+    return peaks
+
+
 def markdown(results: dict) -> str:
     commands = sorted({r["command"] for arms in results.values() for r in arms.values()})
     lines = [
@@ -379,6 +397,9 @@ def main(cfg: PolicyBenchConfig) -> None:
             analysis[task][f"{arm}_failure_weight_by_sim_progress"] = (
                 failure_weight_by_sim_progress(frames, truth)
             )
+        analysis[task]["failure_peaks_by_mode"] = failure_peaks_by_mode(
+            frames_with_weights(dataset, "awr"), truth
+        )
         analysis[task] |= {
             "dataset_fingerprint": dataset_fingerprint(
                 LeRobotDatasetMetadata(f"local/{dataset.name}", root=dataset)
