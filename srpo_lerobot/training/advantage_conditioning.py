@@ -34,7 +34,7 @@ class RECAPConfig:
     """Which frames count as good, and how often the indicator is hidden during training."""
 
     # Frames whose state-relative advantage is above this quantile are "good": 0.3 marks the top
-    # 70 % good, rewACT's choice (pi*0.6 sets a per-task threshold the same way).
+    # 70 percent good, rewACT's choice (pi*0.6 sets a per-task threshold the same way).
     quantile: float = 0.3
     # Share of training frames whose indicator is dropped to 0 ("unknown"), so the policy also
     # learns the unconditioned behaviour (pi*0.6 / rewACT use advantage dropout likewise).
