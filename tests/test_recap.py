@@ -1,8 +1,6 @@
 """`--weighting=recap` (advantage-conditioned training, RECAP style) on test_train's synthetic
 dataset: which frames are told "good", the indicator in the trained batches, the checkpoint that
-LeRobot's loaders run told "good", and exact resume."""
-
-import shutil
+LeRobot's loaders run told "good" (exact resume: test_train's resume test, `act_recap`)."""
 
 import numpy as np
 import pytest
@@ -15,8 +13,6 @@ from test_train import (
     EPISODE_LENGTH,
     SUCCESS,
     TINY_ACT,
-    assert_same_weights,
-    checkpoint_weights,
     run_train,
     train_error,
     write_dataset,
@@ -124,19 +120,6 @@ def test_recap_trains_on_the_indicator_and_the_checkpoint_runs_told_good(
     assert batch["observation.environment_state"][0, -1].item() == 1.0
     with torch.no_grad():
         assert torch.isfinite(policy.select_action(batch)).all()
-
-
-def test_recap_resumes_exactly(dataset_root, tmp_path, monkeypatch):
-    args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--weighting=recap", "--steps=6",
-            "--save_freq=3", "--seed=4"]  # fmt: skip
-    first, second = tmp_path / "first", tmp_path / "second"
-    run_train(monkeypatch, *args, f"--output_dir={first}")
-    run_train(monkeypatch, *args, f"--output_dir={second}")
-    shutil.rmtree(second / "checkpoints" / "000006")
-    (second / "checkpoints" / "last").unlink()
-    (second / "checkpoints" / "last").symlink_to("000003")
-    run_train(monkeypatch, "--resume=true", f"--output_dir={second}")
-    assert_same_weights(checkpoint_weights(first), checkpoint_weights(second))
 
 
 def test_bad_recap_options_are_clear_errors(dataset_root, tmp_path, monkeypatch):

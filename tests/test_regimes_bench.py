@@ -86,8 +86,12 @@ def test_goals_compare_the_default_with_filtered_bc_per_regime():
 
 def test_a_later_run_keeps_the_other_regimes_with_their_commands(tmp_path):
     output = tmp_path / "regimes.json"
-    first, _ = regimes.merge_with_earlier(output, {"scarce": {"put_apple": {}}}, "cmd scarce")
-    output.write_text(json.dumps({**first, "_meta": {"commands": {"scarce": "cmd scarce"}}}))
-    merged, commands = regimes.merge_with_earlier(output, {"operator": {"put_apple": {}}}, "cmd op")
+    first, _, _ = regimes.merge_with_earlier(output, {"scarce": {"put_apple": {}}}, "cmd scarce")
+    meta = {"commands": {"scarce": "cmd scarce"}, "analysis": {"scarce": {"a": 1}}}
+    output.write_text(json.dumps({**first, "_meta": meta}))
+    merged, commands, analysis = regimes.merge_with_earlier(
+        output, {"operator": {"put_apple": {}}}, "cmd op", {"operator": {"b": 2}}
+    )
     assert set(merged) == {"scarce", "operator"}
     assert commands == {"scarce": "cmd scarce", "operator": "cmd op"}
+    assert analysis == {"scarce": {"a": 1}, "operator": {"b": 2}}

@@ -216,8 +216,17 @@ def test_checkpoint_is_lerobot_loadable(dataset_root, tmp_path, monkeypatch):
     assert action.shape == (1, 8) and torch.isfinite(action).all()
 
 
+def rewind_to_step_3(out: Path) -> None:
+    """Leave run `out` as if killed after its step-3 checkpoint, before step 6 was written."""
+    shutil.rmtree(out / "checkpoints" / "000006")
+    (out / "checkpoints" / "last").unlink()
+    (out / "checkpoints" / "last").symlink_to("000003")
+
+
 @pytest.mark.parametrize(
-    "policy_args", [TINY_ACT, [*TINY_DIFFUSION, STATE_ONLY]], ids=["act", "diffusion"]
+    "policy_args",
+    [TINY_ACT, [*TINY_DIFFUSION, STATE_ONLY], [*TINY_ACT, "--weighting=recap"]],
+    ids=["act", "diffusion", "act_recap"],  # recap: its indicator dropout is drawn per step too
 )
 def test_same_seed_same_weights_and_resume_is_exact(
     dataset_root, tmp_path, monkeypatch, policy_args
@@ -232,10 +241,7 @@ def test_same_seed_same_weights_and_resume_is_exact(
     first_weights, other_weights = checkpoint_weights(first), checkpoint_weights(other_seed)
     assert any(not torch.equal(first_weights[k], other_weights[k]) for k in first_weights)
 
-    # Interrupt `second` after its step-3 checkpoint: as if killed before step 6 was written.
-    shutil.rmtree(second / "checkpoints" / "000006")
-    (second / "checkpoints" / "last").unlink()
-    (second / "checkpoints" / "last").symlink_to("000003")
+    rewind_to_step_3(second)
     seen = record_trained_frames(monkeypatch, policy_args[0].removeprefix("--policy.type="))
     run_train(monkeypatch, "--resume=true", f"--output_dir={second}")
     assert len(seen) == 3  # only steps 4..6 ran
@@ -388,9 +394,7 @@ def test_weighted_sampling_run_resumes_exactly(dataset_root, tmp_path, monkeypat
     first, second = tmp_path / "first", tmp_path / "second"
     run_train(monkeypatch, *args, f"--output_dir={first}")
     run_train(monkeypatch, *args, f"--output_dir={second}")
-    shutil.rmtree(second / "checkpoints" / "000006")
-    (second / "checkpoints" / "last").unlink()
-    (second / "checkpoints" / "last").symlink_to("000003")
+    rewind_to_step_3(second)
     del seen[:]
     run_train(monkeypatch, "--resume=true", f"--output_dir={second}")
     assert len(seen) == 3

@@ -14,13 +14,13 @@ whether AWR can beat BC.
 Writes bench/results/policy.json and bench/results/policy.md.
 """
 
-import dataclasses
 import json
 import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import draccus
 import numpy as np
 import pandas as pd
 from lerobot.configs import parser
@@ -160,14 +160,10 @@ def final_stages(info: dict) -> dict[str, int]:
 
 
 def awr_config_of(train_args: list[str]) -> AWRConfig:
-    """The AWRConfig srpo-train builds from the benchmark's `--awr.*` train flags."""
-    fields = {f.name: f.type for f in dataclasses.fields(AWRConfig)}
-    given = {}
-    for arg in train_args:
-        name, _, value = arg.removeprefix("--awr.").partition("=")
-        if arg.startswith("--awr.") and name in fields:
-            given[name] = int(value) if name == "state_neighbours" else float(value)
-    return AWRConfig(**given)
+    """The AWRConfig srpo-train builds from the benchmark's `--awr.*` train flags (parsed by
+    draccus, as srpo-train parses them)."""
+    args = ["--" + a.removeprefix("--awr.") for a in train_args if a.startswith("--awr.")]
+    return draccus.parse(AWRConfig, args=args)
 
 
 def frames_with_weights(dataset: Path, arm: str, awr: AWRConfig | None = None) -> pd.DataFrame:
@@ -217,13 +213,20 @@ def sim_progress(dataset: Path) -> pd.DataFrame:
     return read_frame_columns(dataset, columns)
 
 
+def with_truth(frames: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    """`frames` sorted by `index`, with each frame's ground-truth stage progress as a float
+    column `truth` (from `sim_progress`'s one-element `sim.progress` rows)."""
+    frames = frames.merge(truth, on="index").sort_values("index")
+    return frames.assign(truth=np.asarray(frames["sim.progress"].tolist(), float).reshape(-1))
+
+
 def weights_by_stage(frames: pd.DataFrame, truth: pd.DataFrame, task: str) -> dict[str, float]:
     """Mean AWR weight of successful episodes' frames per ground-truth sim stage: whether the
     progress model rewards the grasp as much as the approach."""
     stages = ("start", *TASKS[task].stages)
-    frames = frames.merge(truth, on="index")
+    frames = with_truth(frames, truth)
     frames = frames[frames["success"]]
-    progress = np.asarray(frames["sim.progress"].tolist(), dtype=float).reshape(-1)
+    progress = frames["truth"].to_numpy()
     stage = np.minimum((progress * (len(stages) - 1)).astype(int), len(stages) - 2)
     return {
         stages[k]: float(frames["weight"].to_numpy()[stage == k].mean()) for k in np.unique(stage)
@@ -236,9 +239,7 @@ def failure_weight_by_sim_progress(
     """Mean weight of failed episodes' frames that advance the sim's ground-truth stage within
     `horizon` steps vs those that do not: how well the progress model tells a failure's useful
     motion from the rest (1.0 = not at all), which decides whether failures help or hurt."""
-    frames = frames.merge(truth, on="index").sort_values("index")
-    truth_now = np.asarray(frames["sim.progress"].tolist(), dtype=float).reshape(-1)
-    frames = frames.assign(truth=truth_now)
+    frames = with_truth(frames, truth)
     by_episode = frames.groupby("episode_index")["truth"]
     ahead = by_episode.shift(-horizon).fillna(by_episode.transform("last"))
     advancing = (ahead - frames["truth"] > 0).to_numpy()
@@ -260,8 +261,7 @@ def failure_peaks_by_mode(frames: pd.DataFrame, truth: pd.DataFrame) -> dict[str
     """Per failure mode, the mean step at which an episode's progress peaks and at which its
     ground-truth stage does: a progress curve that follows a failure peaks where it fails; one
     that creeps up with time peaks near the end whatever happened."""
-    frames = frames.merge(truth, on="index").sort_values("index")
-    frames = frames.assign(truth=np.asarray(frames["sim.progress"].tolist(), float).reshape(-1))
+    frames = with_truth(frames, truth)
     peaks = {}
     for mode, group in frames[~frames["success"].astype(bool)].groupby("expert_mode"):
         by_episode = [e for _, e in group.groupby("episode_index")]
@@ -397,9 +397,8 @@ def main(cfg: PolicyBenchConfig) -> None:
             analysis[task][f"{arm}_failure_weight_by_sim_progress"] = (
                 failure_weight_by_sim_progress(frames, truth)
             )
-        analysis[task]["failure_peaks_by_mode"] = failure_peaks_by_mode(
-            frames_with_weights(dataset, "awr"), truth
-        )
+        # progress peaks do not depend on the arm: the last arm's frames serve
+        analysis[task]["failure_peaks_by_mode"] = failure_peaks_by_mode(frames, truth)
         analysis[task] |= {
             "dataset_fingerprint": dataset_fingerprint(
                 LeRobotDatasetMetadata(f"local/{dataset.name}", root=dataset)

@@ -90,15 +90,19 @@ def collect(policy_results: dict, arms: list[str]) -> dict:
     }
 
 
-def merge_with_earlier(output: Path, results: dict, command: str) -> tuple[dict, dict]:
+def merge_with_earlier(
+    output: Path, results: dict, command: str, analysis: dict | None = None
+) -> tuple[dict, dict, dict]:
     """Keep the regimes an earlier run of this file measured (one regime, task set or arm set at
-    a time), each with the command that measured it; a regime run again is replaced whole."""
+    a time), each with the command that measured it and its analysis; a regime run again is
+    replaced whole. Returns (results, commands, analysis) by regime."""
     earlier = json.loads(output.read_text()) if output.is_file() else {}
     meta = earlier.pop("_meta", {})
     commands = {r: meta.get("commands", {}).get(r, meta.get("command")) for r in earlier}
     merged = {**earlier, **results}
     commands |= dict.fromkeys(results, command)
-    return merged, commands
+    analyses = {**meta.get("analysis", {}), **(analysis or {})}
+    return merged, commands, {r: analyses.get(r, {}) for r in merged}
 
 
 def goals(results: dict, default: str = DEFAULT_WEIGHTING) -> dict:
@@ -161,12 +165,7 @@ def main(cfg: RegimesBenchConfig) -> None:
         results[regime] = collect(policy_file, cfg.arms)
         # where each AWR arm's weight went (per expert mode, per sim stage, on failures)
         analysis[regime] = policy_file["_meta"].get("analysis", {})
-    earlier_analysis = (
-        json.loads(cfg.output.read_text()).get("_meta", {}).get("analysis", {})
-        if cfg.output.is_file()
-        else {}
-    )
-    results, commands = merge_with_earlier(cfg.output, results, command)
+    results, commands, analysis = merge_with_earlier(cfg.output, results, command, analysis)
     payload = {
         **results,
         "_meta": {
@@ -178,7 +177,7 @@ def main(cfg: RegimesBenchConfig) -> None:
             "policy_recipe": cfg.policy_recipe.name,
             "score_args": cfg.score_args,
             "device": device_description(recipe_torch_device(cfg.policy_recipe, cfg.train_args)),
-            "analysis": {r: {**earlier_analysis, **analysis}.get(r, {}) for r in results},
+            "analysis": analysis,
         },
     }
     write_json_atomically(cfg.output, payload)

@@ -200,15 +200,20 @@ def without_backbone_download(policy: PreTrainedConfig) -> None:
         policy.use_group_norm = True
 
 
-def select_input_features(cfg: SRPOTrainConfig, meta: LeRobotDatasetMetadata) -> None:
-    """Restrict the policy's inputs to `cfg.input_features` (e.g. state only for fast CPU runs)."""
-    if cfg.input_features is None:
-        return
-    features = {
+def observation_features(meta: LeRobotDatasetMetadata) -> dict:
+    """The dataset's observation features as LeRobot policy features."""
+    return {
         key: feature
         for key, feature in dataset_to_policy_features(meta.features).items()
         if key.startswith(OBS_PREFIX)
     }
+
+
+def select_input_features(cfg: SRPOTrainConfig, meta: LeRobotDatasetMetadata) -> None:
+    """Restrict the policy's inputs to `cfg.input_features` (e.g. state only for fast CPU runs)."""
+    if cfg.input_features is None:
+        return
+    features = observation_features(meta)
     unknown = sorted(set(cfg.input_features) - set(features))
     if unknown:
         raise ValueError(
@@ -221,11 +226,7 @@ def widen_for_indicator(cfg: SRPOTrainConfig, meta: LeRobotDatasetMetadata) -> s
     """recap: the policy's state input one dimension wider than the dataset's (the indicator);
     returns that feature. Derived from the dataset each time, so a resumed run agrees."""
     if not cfg.policy.input_features:
-        cfg.policy.input_features = {
-            key: feature
-            for key, feature in dataset_to_policy_features(meta.features).items()
-            if key.startswith(OBS_PREFIX)
-        }
+        cfg.policy.input_features = observation_features(meta)
     target = conditioned_feature(cfg.policy.input_features)
     base_dim = meta.features[target]["shape"][0]
     cfg.policy.input_features = with_indicator_dimension(
