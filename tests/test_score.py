@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 from progress_synthetic import session_dataset
 
-from srpo_lerobot.datasets.episodes import DatasetConfig, DatasetError
+from srpo_lerobot.datasets.episodes import DatasetConfig, DatasetError, EpisodeReader
 from srpo_lerobot.rewards.srpo import episode_cache
 from srpo_lerobot.rewards.srpo.encoders.pixel import PixelEncoderConfig
 from srpo_lerobot.rewards.srpo.encoders.random_cnn import RandomCNNConfig
@@ -299,6 +299,20 @@ def test_aligned_progress_puts_every_episode_on_one_scale(root, tmp_path):
         successes = {e["episode_index"] for e in result.episodes if e["success"]}
         assert set(refs["episode_indices"]) <= successes and refs["bandwidth"] > 0
     assert result.summary["progress"]["method"] == "aligned"
+
+
+def test_ground_truth_oracle_is_the_sims_progress_and_needs_it(root, tmp_path):
+    """The benchmark oracle: every episode's progress is its sim.progress frame feature, and a
+    dataset without that feature is refused with what to use instead."""
+    result = score_dataset(_config(root, tmp_path, method="ground_truth"))
+    reader = EpisodeReader(DatasetConfig(root=root))
+    for ep in result.episodes:
+        truth = reader.read(ep["episode_index"], decode=False).ground_truth
+        np.testing.assert_allclose(result.table["progress"][slice(*ep["rows"])], truth, atol=1e-6)
+    cfg = _config(root, tmp_path / "no_truth", method="ground_truth")
+    cfg.dataset.ground_truth_key = "not.a.feature"
+    with pytest.raises(ValueError, match="ground-truth progress.*paper or aligned"):
+        score_dataset(cfg)
 
 
 def test_unknown_or_unusable_progress_method_is_refused(root, tmp_path):

@@ -1,6 +1,6 @@
 """Progress constructions (--progress.method): how one task's episodes get their per-step
-progress from the task's successes. `paper` (the SRPO paper's) and `aligned` (one scale for
-successes and failures), registered in PROGRESS_METHODS."""
+progress from the task's successes. `paper` (the SRPO paper's), `aligned` (one scale for
+successes and failures) and the benchmark oracle `ground_truth`, registered in PROGRESS_METHODS."""
 
 from __future__ import annotations
 
@@ -32,7 +32,8 @@ MODES = ("causal", "prefix")
 @dataclass
 class ProgressConfig:
     # How episodes get their per-step progress (PROGRESS_METHODS): paper (the SRPO paper's
-    # construction) or aligned (one scale for successes and failures, set by the task's successes).
+    # construction), aligned (one scale for successes and failures, set by the task's successes) or
+    # ground_truth (a benchmark oracle: the sim's sim.progress feature, not a progress model).
     # paper stays the default: on put_apple awr_state trained on aligned progress scored 70 of 100
     # against 95 of 100 on paper progress (bench/results/policy_aligned.json, docs/progress-model.md).
     method: str = "paper"
@@ -181,3 +182,22 @@ class _LazyList:
 
     def __len__(self) -> int:
         return len(self.items)
+
+
+@register_progress_method("ground_truth")
+class GroundTruthProgress(ProgressMethod):
+    """The sim's ground-truth stage progress (the dataset's `--dataset.ground_truth_key` frame
+    feature) as every episode's progress: a benchmark oracle, not a progress model. It tells
+    whether a weighting that loses would win with perfect progress, i.e. whether the progress or
+    the weighting is what limits it. Recorded robot data has no such feature."""
+
+    def score(self, record, load_steps, to_success, scale):
+        episode = load_steps.reader.read(int(record["episode_index"]), decode=False)
+        if episode.ground_truth is None:
+            key = load_steps.reader.cfg.ground_truth_key
+            raise ValueError(
+                f"--progress.method=ground_truth needs the frame feature {key!r} (the sim's "
+                f"ground-truth progress), which {load_steps.reader.root} does not have; it is a "
+                "benchmark oracle for srpo-record's sim datasets, use paper or aligned on robot data."
+            )
+        return np.asarray(episode.ground_truth, dtype=np.float64)
