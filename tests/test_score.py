@@ -311,7 +311,7 @@ def test_ground_truth_oracle_is_the_sims_progress_and_needs_it(root, tmp_path):
         np.testing.assert_allclose(result.table["progress"][slice(*ep["rows"])], truth, atol=1e-6)
     cfg = _config(root, tmp_path / "no_truth", method="ground_truth")
     cfg.dataset.ground_truth_key = "not.a.feature"
-    with pytest.raises(ValueError, match="ground-truth progress.*paper or aligned"):
+    with pytest.raises(ValueError, match=r"ground-truth progress.*paper or aligned"):
         score_dataset(cfg)
 
 
