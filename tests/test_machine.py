@@ -1,11 +1,12 @@
 """Result files record the machine they ran on, not a constant."""
 
 import os
+from pathlib import Path
 
 import torch
 
 from srpo_lerobot.utils.machine import device_description, recipe_torch_device
-from srpo_lerobot.utils.paths import POLICY_RECIPES
+from srpo_lerobot.utils.paths import POLICY_RECIPES, REPO_ROOT, repo_relative
 
 
 def test_device_description_names_this_machine():
@@ -28,3 +29,14 @@ def test_recipe_torch_device_flag_beats_recipe(tmp_path):
     bare = tmp_path / "bare.yaml"
     bare.write_text("policy:\n  type: act\n")
     assert recipe_torch_device(bare, []) is None
+
+
+def test_result_files_name_recipes_relative_to_the_clone(tmp_path, monkeypatch):
+    """A recipe given relative to the working directory or absolute is written relative to the
+    clone (no machine's paths in result files); one outside the clone is written as given."""
+    recipe = POLICY_RECIPES / "act_state_bench.yaml"
+    monkeypatch.chdir(REPO_ROOT)
+    assert repo_relative(Path("policies/act_state_bench.yaml")) == "policies/act_state_bench.yaml"
+    assert repo_relative(recipe) == "policies/act_state_bench.yaml"
+    own = tmp_path / "my_recipe.yaml"
+    assert repo_relative(own) == str(own)

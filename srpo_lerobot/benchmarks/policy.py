@@ -36,7 +36,7 @@ from srpo_lerobot.training.weighting import AWR_WEIGHTINGS, AWRConfig, awr_frame
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description, recipe_torch_device
-from srpo_lerobot.utils.paths import POLICY_RECIPES, REPO_ROOT
+from srpo_lerobot.utils.paths import POLICY_RECIPES, repo_relative
 from srpo_lerobot.utils.stages import Stage, StageRunner
 
 ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc", "rabc", "recap")
@@ -412,7 +412,7 @@ def main(cfg: PolicyBenchConfig) -> None:
         **results,
         "_meta": {
             "command": command,
-            "policy_recipe": str(cfg.policy_recipe.relative_to(REPO_ROOT)),
+            "policy_recipe": repo_relative(cfg.policy_recipe),
             "train_args": cfg.train_args,
             "eval_seed": cfg.eval_seed,
             "num_episodes": cfg.num_episodes,

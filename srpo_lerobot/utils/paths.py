@@ -5,3 +5,10 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DATASET_RECIPES = REPO_ROOT / "datasets"
 POLICY_RECIPES = REPO_ROOT / "policies"
+
+
+def repo_relative(path: Path) -> str:
+    """`path` as written in result files: relative to the clone when inside it (so results hold
+    no machine's paths), else as given (a user's own recipe)."""
+    resolved = Path(path).resolve()
+    return str(resolved.relative_to(REPO_ROOT)) if resolved.is_relative_to(REPO_ROOT) else str(path)
