@@ -78,7 +78,15 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
         "extremes",
         "mean_extremes",
         "aligned",
+        "stage_retrieval",
     }
+    # the truth as the feature places every success frame; every encoder gets a retrieval entry
+    assert perfect["ground_truth"]["stage_retrieval"]["success"] > 0.95
+    assert set(saved["stage_retrieval"]) == {
+        n for n in saved["encoders"] if ":" not in n and "@" not in n
+    }
+    for value in saved["stage_retrieval"].values():
+        assert -1 <= value["success"] <= 1
     # aligned along the successes, the truth as the feature ranks the failures' steps like the truth
     assert perfect["ground_truth"]["aligned"]["GT_spearman_failure"] > 0.8
     assert perfect["ground_truth"]["aligned"]["start_gap"] < 0.05
@@ -90,6 +98,7 @@ def test_benchmark_writes_results_for_every_encoder(root, tmp_path):
     markdown = (tmp_path / "results" / "progress.md").read_text()
     assert "| world_model |" in markdown and "| world_model@aligned |" in markdown
     assert "| perfect features: ground_truth@aligned |" in markdown and "start_gap" in markdown
+    assert "| perfect features: ground_truth | 1.000 |" in markdown  # the stage retrieval table
 
 
 def test_scoring_is_measured_in_a_fresh_process(root, tmp_path):

@@ -20,6 +20,7 @@ from srpo_lerobot.rewards.srpo.metrics import (
     jensen_shannon,
     monotonicity,
     rbf_mmd2,
+    stage_retrieval_spearman,
     standardised_mean_difference,
     task_metrics,
     temporal_correlation,
@@ -254,3 +255,20 @@ def _moments(values):
     moments = DeltaMoments()
     moments.update(values)
     return moments
+
+
+def test_stage_retrieval_tells_features_that_place_frames_from_ones_that_do_not():
+    """Features that are the stage place every frame (successes and a failure that falls back);
+    features that do not depend on the stage place none; a task with one success is skipped."""
+    rng = np.random.default_rng(0)
+    truths = [np.linspace(0, 1, int(n)) for n in rng.integers(40, 60, 6)]
+    drop = np.concatenate([np.linspace(0, 0.7, 30), np.linspace(0.7, 0.1, 5), np.full(25, 0.1)])
+    placed = [("t", True, g[:, None], g) for g in truths] + [("t", False, drop[:, None], drop)]
+    result = stage_retrieval_spearman(placed)
+    assert result["success"] > 0.99 and result["failure"] > 0.9
+    # features that do not depend on the stage (noise only): retrieved times are unrelated
+    noise = [("t", s, rng.normal(size=(len(g), 4)), g) for _, s, _, g in placed]
+    blind = stage_retrieval_spearman(noise)
+    assert abs(blind["success"]) < 0.3 and abs(blind["failure"]) < 0.5
+    alone = stage_retrieval_spearman([("u", True, truths[0][:, None], truths[0])])
+    assert np.isnan(alone["success"]) and np.isnan(alone["failure"])

@@ -35,9 +35,9 @@ from srpo_lerobot.benchmarks.progress_report import (
 from srpo_lerobot.datasets.episodes import DatasetConfig, Episode, EpisodeReader
 from srpo_lerobot.datasets.progress_file import dataset_frames
 from srpo_lerobot.rewards.srpo.clusters import ClusterConfig, fit_success_clusters
-from srpo_lerobot.rewards.srpo.encoders import EncoderConfig
+from srpo_lerobot.rewards.srpo.encoders import EncoderConfig, make_encoder
 from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig, fit_world_model
-from srpo_lerobot.rewards.srpo.metrics import JSD_BINS, metrics_by_task
+from srpo_lerobot.rewards.srpo.metrics import JSD_BINS, metrics_by_task, stage_retrieval_spearman
 from srpo_lerobot.rewards.srpo.progress import (
     FailureScale,
     causal_prefix_embeddings,
@@ -201,6 +201,9 @@ def perfect_feature_references(
             "features": state_keys(reader.meta) if name == "state" else ["sim.progress"]
         }
         per_step = [(episode, features(episode)) for episode in loaded]
+        references[name]["stage_retrieval"] = stage_retrieval_spearman(
+            (e.task, e.success, f, e.ground_truth) for e, f in per_step
+        )
         for aggregation in PERFECT_FEATURE_AGGREGATIONS:
             by_task: dict[str, list[tuple[Episode, np.ndarray]]] = {}
             for episode, steps in per_step:
@@ -260,6 +263,23 @@ def method_curves(
             curve = method.score(r, load, None, None)
             curves.append((task, r["success"], curve, truths[r["episode_index"]]))
     return curves
+
+
+def stage_retrieval_by_encoder(
+    reader: EpisodeReader, episodes: list[int], encoders: dict[str, EncoderConfig], seed: int
+) -> dict[str, dict[str, float]]:
+    """`metrics.stage_retrieval_spearman` of each encoder's per-frame features: how well they
+    alone place a frame along its task (each episode decoded once for all encoders)."""
+    built = {name: make_encoder(c, reader=reader, seed=seed) for name, c in encoders.items()}
+    per_encoder: dict[str, list] = {name: [] for name in built}
+    for ep_idx in episodes:
+        episode = reader.read(ep_idx)
+        for name, encoder in built.items():
+            features = encoder.frame_features(episode.frames)
+            per_encoder[name].append(
+                (episode.task, episode.success, features, episode.ground_truth)
+            )
+    return {name: stage_retrieval_spearman(v) for name, v in per_encoder.items()}
 
 
 def encoder_config(
@@ -324,6 +344,7 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
             "SMD": "(mean_s - mean_f) / pooled std of final progress",
             "start_gap": "|mean first-step progress of failures - that of successes|",
             "GT_spearman_*": "mean per-episode Spearman(predicted progress, sim ground-truth stage progress)",
+            "stage_retrieval": "per encoder (and perfect feature): mean per-episode Spearman(ground truth, normalised time of each frame's nearest frame among the task's other successes), successes and failures; what the features alone tell of where a frame is",
         },
         "methods": list(cfg.methods),
         "seed": cfg.seed,
@@ -371,6 +392,13 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
         report["encoders"][name] = entry
         logger.info(
             "%s: %s", name, {k: round(v, 3) for k, v in entry["metrics"]["average"].items()}
+        )
+    if reader.has_ground_truth:
+        report["stage_retrieval"] = stage_retrieval_by_encoder(
+            reader,
+            episodes,
+            {n: encoder_config(n, cfg, world_model_path) for n in names if ":" not in n},
+            cfg.seed,
         )
     report["goals_met"] = {
         entry_name("world_model", m): goals(report, m)

@@ -88,6 +88,25 @@ def markdown_table(report: dict) -> str:
         for method in report.get("methods", []):
             if method in reference:
                 lines.append(row(f"perfect features: {features}@{method}", reference[method], "-"))
+    retrieval = {
+        **report.get("stage_retrieval", {}),
+        **{
+            f"perfect features: {features}": reference["stage_retrieval"]
+            for features, reference in report.get("perfect_features", {}).items()
+            if "stage_retrieval" in reference
+        },
+    }
+    if retrieval:
+        lines += [
+            "",
+            "Stage retrieval: Spearman of the ground truth against the normalised time of each "
+            "frame's nearest frame among the task's other successes (what the features alone "
+            "tell of where a frame is).",
+            "",
+            "| features | successes | failures |",
+            "|---|---|---|",
+            *(f"| {n} | {v['success']:.3f} | {v['failure']:.3f} |" for n, v in retrieval.items()),
+        ]
     return "\n".join(lines) + "\n"
 
 

@@ -166,3 +166,37 @@ def metrics_by_task(
             pick(False, 2) if has_truth else None,
         )
     return {"per_task": per_task, "average": average_metrics(per_task)}
+
+
+def stage_retrieval_spearman(
+    episodes: Iterable[tuple[str, bool, np.ndarray, np.ndarray]],
+) -> dict[str, float]:
+    """How well per-frame features alone tell where along its task a frame is, whatever the
+    construction: for (task, success, features (T, D), ground truth (T,)) episodes, each frame's
+    nearest frame (L2) among the task's *other* successes gives a normalised time; the mean
+    per-episode Spearman of those times against the ground truth, for successes and failures.
+    A construction that reads only these features can hardly follow failures better."""
+    by_task: dict[str, list[tuple[int, bool, np.ndarray, np.ndarray]]] = {}
+    for i, (task, success, features, truth) in enumerate(episodes):
+        by_task.setdefault(task, []).append(
+            (i, success, np.asarray(features, np.float64), np.asarray(truth))
+        )
+    values: dict[bool, list[float]] = {True: [], False: []}
+    for eps in by_task.values():
+        refs = [(i, f) for i, success, f, _ in eps if success]
+        if len(refs) < 2:
+            continue
+        frames = np.concatenate([f for _, f in refs])
+        owner = np.concatenate([np.full(len(f), i) for i, f in refs])
+        tau = np.concatenate([np.linspace(0.0, 1.0, len(f)) for _, f in refs])
+        sq_norms = np.einsum("nd,nd->n", frames, frames)
+        for i, success, features, truth in eps:
+            d2 = sq_norms[None, :] - 2 * features @ frames.T
+            d2[:, owner == i] = np.inf  # a success is never its own reference
+            value = spearman(np.asarray(truth, np.float64), tau[d2.argmin(axis=1)])
+            if not np.isnan(value):
+                values[success].append(value)
+    return {
+        "success": float(np.mean(values[True])) if values[True] else float("nan"),
+        "failure": float(np.mean(values[False])) if values[False] else float("nan"),
+    }
