@@ -347,7 +347,11 @@ def _train(cfg: SRPOTrainConfig) -> Path:
         absolute_to_relative_idx=dataset.absolute_to_relative_idx,
     )
     bounds = dataset.meta.episodes["dataset_from_index"], dataset.meta.episodes["dataset_to_index"]
+    # the progress bar's ess: of each batch's loss weights, or, when frames are drawn by weight
+    # (every drawn frame then weighs 1), of the weights the draw follows, as a share of the frames
+    drawn_ess = None
     if cfg.weighted_sampling:
+        drawn_ess = f"{weighter.get_stats()['ess_fraction']:.1%} of frames"
         sampler = WeightedFrameSampler(*bounds, weights_of=weighter.weights_of, **sampler_args)
         frames, _ = dataset_frames(meta)  # the weight is in the draw: every loss counts once
         weighter = IndexedWeights("sampled", frames, np.ones(len(frames)), device)
@@ -441,7 +445,7 @@ def _train(cfg: SRPOTrainConfig) -> Path:
         progbar.update(1)
         progbar.set_postfix(
             loss=f"{all_losses.mean().item():.4f}",
-            ess=f"{effective_sample_size(all_weights):.1f}/{len(all_weights)}",
+            ess=drawn_ess or f"{effective_sample_size(all_weights):.1f}/{len(all_weights)}",
         )
         if is_main and cfg.log_freq > 0 and step % cfg.log_freq == 0:
             logging.info(
