@@ -385,6 +385,23 @@ def test_state_recipe_runs(dataset_root, tmp_path, monkeypatch):
     )
 
 
+def test_the_runs_own_command_with_resume_continues_it(dataset_root, tmp_path, monkeypatch):
+    """A run started from a recipe (--config_path) resumes when its own command is given again
+    with --resume=true, as srpo-bench's interrupted stages do: the checkpoint's saved config
+    replaces the recipe, and the run ends as the uninterrupted one."""
+    recipe = REPO / "policies" / "act_state_small.yaml"
+    args = [f"--config_path={recipe}", f"--dataset.root={dataset_root}", "--steps=6",
+            "--save_freq=3", "--batch_size=4", "--seed=0"]  # fmt: skip
+    first, second = tmp_path / "first", tmp_path / "second"
+    run_train(monkeypatch, *args, f"--output_dir={first}")
+    run_train(monkeypatch, *args, f"--output_dir={second}")
+    rewind_to_step_3(second)
+    seen = record_trained_frames(monkeypatch)
+    run_train(monkeypatch, *args, f"--output_dir={second}", "--resume=true")
+    assert len(seen) == 3  # only steps 4..6 ran
+    assert_same_weights(checkpoint_weights(first), checkpoint_weights(second))
+
+
 def test_weighted_sampling_run_resumes_exactly(dataset_root, tmp_path, monkeypatch):
     """With frames drawn by AWR weight, an interrupted run still ends with the uninterrupted
     run's weights (the draws are a function of seed and epoch, like LeRobot's shuffle)."""

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 from draccus.utils import ParsingError
+from huggingface_hub.constants import SAFETENSORS_SINGLE_FILE
 from lerobot.configs import parser
 from lerobot.configs.train import TRAIN_CONFIG_NAME
 from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
@@ -25,10 +26,16 @@ from srpo_lerobot.utils.cli import fail, stop_on_sigterm
 
 
 def resume_argv(argv: list[str]) -> list[str]:
-    """`--resume=true --output_dir=OUT` resumes OUT's last checkpoint (LeRobot's --config_path)."""
-    if parser.parse_arg("resume", argv) not in ("true", "True", "1") or parser.parse_arg(
-        "config_path", argv
-    ):
+    """`--resume=true --output_dir=OUT` resumes OUT's last checkpoint (LeRobot's --config_path).
+
+    The run's own command with `--resume=true` added (a recipe's --config_path kept, as
+    srpo-bench's stages and a user re-running it do) resumes the same way: the checkpoint's saved
+    config, which holds the recipe, replaces the recipe. A --config_path that is a checkpoint's
+    own config (beside its weights, LeRobot's convention) is used as given."""
+    if parser.parse_arg("resume", argv) not in ("true", "True", "1"):
+        return argv
+    given = parser.parse_arg("config_path", argv)
+    if given and (Path(given).parent / SAFETENSORS_SINGLE_FILE).is_file():
         return argv
     output_dir = parser.parse_arg("output_dir", argv)
     if output_dir is None:
@@ -37,7 +44,7 @@ def resume_argv(argv: list[str]) -> list[str]:
     config = config / TRAIN_CONFIG_NAME
     if not config.is_file():
         raise FileNotFoundError(f"No checkpoint to resume: {config} does not exist")
-    return [*argv, f"--config_path={config}"]
+    return [*(a for a in argv if not a.startswith("--config_path=")), f"--config_path={config}"]
 
 
 def main() -> None:
