@@ -6,7 +6,7 @@ from pathlib import Path
 import torch
 
 from srpo_lerobot.utils.machine import device_description, recipe_torch_device
-from srpo_lerobot.utils.paths import POLICY_RECIPES, REPO_ROOT, repo_relative
+from srpo_lerobot.utils.paths import POLICY_RECIPES, REPO_ROOT, repo_relative, without_repo_root
 
 
 def test_device_description_names_this_machine():
@@ -40,3 +40,8 @@ def test_result_files_name_recipes_relative_to_the_clone(tmp_path, monkeypatch):
     assert repo_relative(recipe) == "policies/act_state_bench.yaml"
     own = tmp_path / "my_recipe.yaml"
     assert repo_relative(own) == str(own)
+    command = f"--policy_recipe={recipe} --dataset_recipe={own}"
+    assert (
+        without_repo_root(command)
+        == f"--policy_recipe=policies/act_state_bench.yaml --dataset_recipe={own}"
+    )

@@ -36,7 +36,7 @@ from srpo_lerobot.training.weighting import AWR_WEIGHTINGS, AWRConfig, awr_frame
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description, recipe_torch_device
-from srpo_lerobot.utils.paths import POLICY_RECIPES, repo_relative
+from srpo_lerobot.utils.paths import POLICY_RECIPES, repo_relative, without_repo_root
 from srpo_lerobot.utils.stages import Stage, StageRunner
 
 ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc", "rabc", "recap")
@@ -367,7 +367,8 @@ def main(cfg: PolicyBenchConfig) -> None:
     unknown = sorted(set(cfg.arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arm(s) {unknown}; choose from {', '.join(ARMS)}")
-    command = "srpo-bench policy " + " ".join(sys.argv[1:])
+    # srpo-bench regimes passes absolute recipe paths; results name them from the clone's root
+    command = "srpo-bench policy " + without_repo_root(" ".join(sys.argv[1:]))
     results: dict = {}
     analysis: dict = {}
     for task in cfg.tasks:

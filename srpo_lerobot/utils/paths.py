@@ -12,3 +12,9 @@ def repo_relative(path: Path) -> str:
     no machine's paths), else as given (a user's own recipe)."""
     resolved = Path(path).resolve()
     return str(resolved.relative_to(REPO_ROOT)) if resolved.is_relative_to(REPO_ROOT) else str(path)
+
+
+def without_repo_root(text: str) -> str:
+    """`text` (e.g. a recorded command) with the clone's absolute path prefix removed, so result
+    files name recipes as `datasets/x.yaml` whichever clone or machine ran them."""
+    return text.replace(f"{REPO_ROOT}/", "")

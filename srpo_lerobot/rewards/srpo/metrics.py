@@ -23,6 +23,8 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 from scipy.stats import spearmanr
 
+from srpo_lerobot.rewards.srpo.alignment import squared_distances
+
 JSD_BINS = 20
 SMD_STD_FLOOR = 1e-6
 
@@ -189,9 +191,8 @@ def stage_retrieval_spearman(
         frames = np.concatenate([f for _, f in refs])
         owner = np.concatenate([np.full(len(f), i) for i, f in refs])
         tau = np.concatenate([np.linspace(0.0, 1.0, len(f)) for _, f in refs])
-        sq_norms = np.einsum("nd,nd->n", frames, frames)
         for i, success, features, truth in eps:
-            d2 = sq_norms[None, :] - 2 * features @ frames.T
+            d2 = squared_distances(features, frames)
             d2[:, owner == i] = np.inf  # a success is never its own reference
             value = spearman(np.asarray(truth, np.float64), tau[d2.argmin(axis=1)])
             if not np.isnan(value):
