@@ -17,6 +17,7 @@ from srpo_lerobot.training.weighting import (
     WeightingContext,
     awr_weights,
     effective_sample_size,
+    failure_prefix_mask,
     get_weighting,
     state_features,
     state_partition,
@@ -236,7 +237,9 @@ def test_progress_file_from_another_dataset_is_refused(tmp_path, corrupt):
 
 
 def test_unknown_weighting_lists_known_ones():
-    with pytest.raises(ValueError, match="awr, awr_state, awr_trajectory, bc, filtered_bc, rabc"):
+    with pytest.raises(
+        ValueError, match="awr, awr_state, awr_prefix, awr_trajectory, bc, filtered_bc, rabc"
+    ):
         get_weighting("ppo")
 
 
@@ -280,3 +283,74 @@ def test_srpo_weights_file_holds_the_weights_srpo_train_uses(tmp_path):
     assert np.isfinite(rabc).all() and len(rabc) == sum(LENGTHS)
     path = write_weights(awr, tmp_path / "out" / "weights.parquet")
     assert pd.read_parquet(path).equals(awr)
+
+
+def test_failure_prefix_keeps_a_failure_until_it_leaves_the_success_path():
+    success = np.linspace(0, 1, 11)  # the success path: state = normalised time
+    stall = np.r_[np.linspace(0, 0.5, 6), np.full(10, 0.5)]  # gets half way, then holds
+    back = np.r_[np.linspace(0, 0.6, 7), np.linspace(0.5, 0.0, 6)]  # gets 0.6, then turns back
+    features = np.r_[success, stall, back][:, None]
+    episode_index = np.repeat([0, 1, 2], [11, 16, 13])
+    is_success = episode_index == 0
+    keep = failure_prefix_mask(
+        features, episode_index, is_success, AWRConfig(prefix_tolerance=0.05, prefix_smoothing=1)
+    )
+    expected = np.r_[np.ones(11), np.ones(6), np.zeros(10), np.ones(7), np.zeros(6)].astype(bool)
+    np.testing.assert_array_equal(keep, expected)
+    # a wider tolerance cuts earlier: the first frame within 0.25 of the stall's 0.5 is 0.3
+    keep = failure_prefix_mask(
+        features, episode_index, is_success, AWRConfig(prefix_tolerance=0.25, prefix_smoothing=1)
+    )
+    assert keep[11:27].sum() == 4
+    with pytest.raises(ValueError, match="at least one successful episode"):
+        failure_prefix_mask(features, episode_index, np.zeros(40, bool), AWRConfig())
+
+
+def test_awr_prefix_is_awr_state_on_successes_and_failure_prefixes(tmp_path):
+    from datasets import Dataset
+
+    from srpo_lerobot.training.weighting import state_relative_ratio
+
+    lengths = (6, 8, 6)
+    states = np.r_[np.linspace(0, 1, 6), np.r_[np.linspace(0, 0.4, 3), np.full(5, 0.4)],
+                   np.linspace(0, 1, 6)][:, None].astype(np.float32)  # fmt: skip
+    ends = np.cumsum(lengths)
+    meta = SimpleNamespace(
+        root=tmp_path,
+        features={"observation.state": {"shape": [1]}},
+        episodes=Dataset.from_dict(
+            {
+                "episode_index": [0, 1, 2],
+                "dataset_from_index": [0, *[int(e) for e in ends[:-1]]],
+                "dataset_to_index": [int(e) for e in ends],
+                "success": [True, False, True],
+            }
+        ),
+    )
+    advantage = np.random.default_rng(1).normal(size=sum(lengths))
+    table = pd.DataFrame(
+        {
+            "index": np.arange(sum(lengths)),
+            "episode_index": np.repeat([0, 1, 2], lengths),
+            "frame_index": np.concatenate([np.arange(n) for n in lengths]),
+            "progress": 0.5,
+            "delta": 0.0,
+            "advantage": advantage,
+            "progress_sparse": 0.5,
+            "progress_dense": 0.5,
+        }
+    )
+    table.to_parquet(tmp_path / "srpo_progress.parquet")
+    write_state_data(tmp_path, states)
+    awr = AWRConfig(prefix_smoothing=1)
+    weighter = get_weighting("awr_prefix").make(context(tmp_path, meta=meta, awr=awr))
+    weights = weighter.compute_batch_weights({"index": torch.arange(sum(lengths))})[0].numpy()
+    kept = np.ones(sum(lengths), bool)
+    kept[6 + 3 :] = False  # the failure after it reaches 0.4 and holds
+    kept[14:] = True  # the second success
+    assert (weights[~kept] == 0).all() and (weights[kept] > 0).all()
+    expected = np.minimum(state_relative_ratio(table[kept].reset_index(drop=True), awr, meta), 20)
+    np.testing.assert_allclose(weights[kept], expected, rtol=1e-5)
+    meta.features = {}
+    with pytest.raises(ValueError, match=r"awr_prefix needs an `observation\.state`"):
+        get_weighting("awr_prefix").make(context(tmp_path, meta=meta))

@@ -39,7 +39,7 @@ class WeightsDatasetConfig:
 @dataclass
 class WeightsConfig:
     dataset: WeightsDatasetConfig = field(default_factory=WeightsDatasetConfig)
-    # A registered weighting (srpo-train --weighting): awr, awr_state, awr_trajectory, bc, ...
+    # A registered weighting (srpo-train --weighting): awr, awr_state, awr_prefix, bc, ...
     weighting: str = DEFAULT_WEIGHTING
     awr: AWRConfig = field(default_factory=AWRConfig)
     rabc: RABCConfig = field(default_factory=RABCConfig)

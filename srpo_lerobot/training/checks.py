@@ -11,9 +11,8 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.datasets import LeRobotDatasetMetadata
 from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK
 
+from srpo_lerobot.training.weighting import AWR_WEIGHTINGS
 from srpo_lerobot.utils.safetensors_files import check_safetensors
-
-AWR_FAMILY = ("awr", "awr_state", "awr_trajectory")
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -62,7 +61,7 @@ def warn_on_progress_mismatch(
     weighting: str, progress_path: Path, meta: LeRobotDatasetMetadata, policy: PreTrainedConfig
 ) -> None:
     """Warn (once per run) where the progress file cannot do what the weighting expects."""
-    if weighting not in AWR_FAMILY:
+    if weighting not in AWR_WEIGHTINGS:
         return
     summary = _summary(progress_path)
     successes = summary.get("counts", {}).get("successes")

@@ -1,7 +1,9 @@
 """Per-sample loss weights for offline training, looked up by the dataset's global frame `index`.
 
 Registry `WEIGHTINGS`: `awr` (SRPO advantages, one-step AWR), `awr_state` (the same weights
-divided by each state's partition Z(s), estimated from neighbouring episodes), `awr_trajectory`
+divided by each state's partition Z(s), estimated from neighbouring episodes), `awr_prefix`
+(awr_state on the successes and on each failure up to where it leaves the successes' path),
+`awr_trajectory`
 (AWR on each episode's SRPO reward, the online stage's reward used offline), `bc` (all frames,
 weight 1), `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for
 comparison); `recap` weighs every frame 1 and conditions the policy on a binary advantage
@@ -39,6 +41,11 @@ class AWRConfig:
     # `state_neighbours` episodes closest to s_t (its own excluded), in the standardised space of
     # the dataset's observation.state (+ observation.environment_state when recorded).
     state_neighbours: int = 20
+    # awr_prefix: a failure is kept up to the first frame whose success time (the normalised time
+    # of its nearest success frame in observation.state, smoothed over `prefix_smoothing` frames)
+    # comes within `prefix_tolerance` of the episode's highest; its later frames weigh 0.
+    prefix_tolerance: float = 0.05
+    prefix_smoothing: int = 5
 
     def __post_init__(self) -> None:
         for name in ("beta", "trajectory_beta"):
@@ -48,6 +55,15 @@ class AWRConfig:
                 )
         if not self.max_weight > 0:
             raise ValueError(f"--awr.max_weight must be > 0 (weight clip), got {self.max_weight}")
+        if not 0 <= self.prefix_tolerance < 1:
+            raise ValueError(
+                f"--awr.prefix_tolerance must be in [0, 1) (a share of a success's duration), "
+                f"got {self.prefix_tolerance}"
+            )
+        if self.prefix_smoothing < 1:
+            raise ValueError(
+                f"--awr.prefix_smoothing must be >= 1 frame, got {self.prefix_smoothing}"
+            )
         if self.state_neighbours < 1:
             raise ValueError(
                 f"--awr.state_neighbours must be >= 1 (episodes that estimate Z(s)), got "
@@ -204,11 +220,11 @@ def state_keys(meta: LeRobotDatasetMetadata) -> list[str]:
     return [k for k in STATE_FEATURES if k in meta.features]
 
 
-def state_features(meta: LeRobotDatasetMetadata) -> np.ndarray:
-    """Every frame's observation.state (+ observation.environment_state), sorted by `index` and
-    standardised per dimension: the space in which awr_state looks for neighbouring states.
-    Rows line up with `dataset_frames(meta)` (checked)."""
-    keys = state_keys(meta)
+def state_features(meta: LeRobotDatasetMetadata, keys: list[str] | None = None) -> np.ndarray:
+    """Every frame's observation.state (+ observation.environment_state), or the given `keys`,
+    sorted by `index` and standardised per dimension: the space in which awr_state looks for
+    neighbouring states. Rows line up with `dataset_frames(meta)` (checked)."""
+    keys = state_keys(meta) if keys is None else keys
     if not keys:
         raise ValueError(f"The dataset at {meta.root} records none of {list(STATE_FEATURES)}")
     table = read_frame_columns(meta.root, keys)
@@ -288,7 +304,79 @@ def state_relative_ratio(
     return unclipped / partition
 
 
-AWR_WEIGHTINGS = ("awr", "awr_state", "awr_trajectory")
+def success_time(
+    features: np.ndarray, references: np.ndarray, reference_time: np.ndarray
+) -> np.ndarray:
+    """Each row's nearest reference row (squared Euclidean) and that row's normalised time."""
+    x = torch.as_tensor(features, dtype=torch.float32)
+    r = torch.as_tensor(references, dtype=torch.float32)
+    nearest = np.empty(len(x), dtype=np.int64)
+    chunk = max(1, 2**25 // max(len(r), 1))  # ~128 MB of float32 distances at a time
+    for a in range(0, len(x), chunk):
+        nearest[a : a + chunk] = torch.cdist(x[a : a + chunk], r).argmin(1).numpy()
+    return reference_time[nearest]
+
+
+def failure_prefix_mask(
+    features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
+) -> np.ndarray:
+    """True for the frames awr_prefix keeps: every frame of a success; a failure's frames up to
+    the first one whose success time (smoothed) comes within `prefix_tolerance` of its highest.
+
+    A failure's later frames show what follows its mistake (the hold of a stall, a near miss's
+    idle aftermath): states no success passes through, which per-step advantages cannot discount
+    because every neighbour there failed too. Frames sorted by episode; `success` per frame."""
+    starts = np.flatnonzero(np.r_[True, episode_index[1:] != episode_index[:-1]])
+    ends = np.r_[starts[1:], len(episode_index)]
+    keep = success.astype(bool).copy()
+    reference_rows = np.flatnonzero(keep)
+    if len(reference_rows) == 0:
+        raise ValueError("awr_prefix needs at least one successful episode as the success path")
+    reference_time = np.concatenate(
+        [np.linspace(0.0, 1.0, e - s) for s, e in zip(starts, ends, strict=True) if keep[s]]
+    )
+    failed = ~keep
+    times = np.zeros(len(episode_index))
+    times[failed] = success_time(features[failed], features[reference_rows], reference_time)
+    window = np.ones(awr.prefix_smoothing) / awr.prefix_smoothing
+    for s, e in zip(starts, ends, strict=True):
+        if keep[s]:
+            continue
+        smooth = np.convolve(
+            np.pad(times[s:e], awr.prefix_smoothing // 2, mode="edge"), window, "valid"
+        )
+        smooth = smooth[: e - s]
+        last = int(np.argmax(smooth >= smooth.max() - awr.prefix_tolerance))
+        keep[s : s + last + 1] = True
+    return keep
+
+
+def prefix_weights(
+    progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
+) -> np.ndarray:
+    """awr_prefix: awr_state's clipped weights, with each failure's frames after it leaves the
+    successes' path set to 0 (the failure_prefix_mask)."""
+    if STATE_FEATURES[0] not in meta.features:
+        raise ValueError(
+            f"awr_prefix needs an `{STATE_FEATURES[0]}` feature, which the dataset at "
+            f"{meta.root} lacks; use --weighting=awr."
+        )
+    # the robot's own state only: what any robot records (measured on the scarce recording, it
+    # places a failure's cut closer to the sim's truth than with the object poses added)
+    all_frames = np.sort(dataset_frames(meta)[0])
+    rows = np.searchsorted(all_frames, progress["index"].to_numpy())
+    x = state_features(meta, [STATE_FEATURES[0]])[rows]
+    episodes = progress["episode_index"].to_numpy()
+    success = np.isin(episodes, success_episodes(meta))
+    keep = failure_prefix_mask(x, episodes, success, awr)
+    weights = np.zeros(len(progress))
+    # Z(s) among the kept frames only: a dropped aftermath is no neighbour to compare with
+    kept = progress[keep].reset_index(drop=True)
+    weights[keep] = np.minimum(state_relative_ratio(kept, awr, meta), awr.max_weight)
+    return weights
+
+
+AWR_WEIGHTINGS = ("awr", "awr_state", "awr_prefix", "awr_trajectory")
 # The weighting srpo-train uses unless told otherwise (docs/benchmarks/policy.md says why).
 DEFAULT_WEIGHTING = "awr_state"
 
@@ -302,6 +390,8 @@ def awr_frame_weights(
         return awr_weights(trajectory_advantages(progress), awr.trajectory_beta, awr.max_weight)
     if name == "awr_state":
         return np.minimum(state_relative_ratio(progress, awr, meta), awr.max_weight)
+    if name == "awr_prefix":
+        return prefix_weights(progress, awr, meta)
     return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)
 
 
@@ -313,6 +403,10 @@ def make_awr(ctx: WeightingContext, name: str = "awr") -> SampleWeighter:
 
 def make_awr_state(ctx: WeightingContext) -> SampleWeighter:
     return make_awr(ctx, "awr_state")
+
+
+def make_awr_prefix(ctx: WeightingContext) -> SampleWeighter:
+    return make_awr(ctx, "awr_prefix")
 
 
 def make_awr_trajectory(ctx: WeightingContext) -> SampleWeighter:
@@ -355,6 +449,7 @@ class Weighting:
 WEIGHTINGS: dict[str, Weighting] = {
     "awr": Weighting(make_awr),
     "awr_state": Weighting(make_awr_state),
+    "awr_prefix": Weighting(make_awr_prefix),
     "awr_trajectory": Weighting(make_awr_trajectory),
     "bc": Weighting(make_uniform, reads_progress=False),
     "filtered_bc": Weighting(make_uniform, successes_only=True, reads_progress=False),
