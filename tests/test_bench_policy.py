@@ -157,3 +157,27 @@ def test_failure_peaks_compare_where_progress_and_truth_peak():
     assert list(peaks) == ["stall"]  # failures only
     assert peaks["stall"] == {"episodes": 1, "mean_length": 4.0, "progress_peak_step": 3.0,
                               "truth_peak_step": 1.0}  # fmt: skip
+
+
+def test_weight_after_failure_peak_is_the_share_on_what_follows_a_failures_peak():
+    import pandas as pd
+
+    # a drop: truth peaks at frame 1, falls after; a success whose frames never count
+    frames = pd.DataFrame(
+        {
+            "index": range(8),
+            "episode_index": [0] * 5 + [1] * 3,
+            "success": [False] * 5 + [True] * 3,
+            "expert_mode": ["drop"] * 5 + ["clean"] * 3,
+            "weight": [1.0, 1.0, 2.0, 2.0, 2.0, 1.0, 1.0, 0.0],
+        }
+    )
+    truth = pd.DataFrame(
+        {
+            "index": range(8),
+            "sim.progress": [[0.0], [0.5], [0.51], [0.2], [0.2], [0.0], [0.5], [1.0]],
+        }
+    )
+    out = bench_policy.weight_after_failure_peak(frames, truth)
+    # frames 2-4 follow the first frame within 0.02 of the drop's highest (frame 1)
+    assert out == {"total": pytest.approx(6 / 10), "drop": pytest.approx(6 / 10)}

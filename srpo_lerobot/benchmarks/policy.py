@@ -257,6 +257,26 @@ def failure_weight_by_sim_progress(
     }
 
 
+def weight_after_failure_peak(frames: pd.DataFrame, truth: pd.DataFrame) -> dict[str, float]:
+    """Share of all weight on failed episodes' frames after their ground-truth stage peaks (the
+    first frame within 0.02 of the episode's highest), per failure mode and in total: what a
+    weighting spends on what follows a mistake, which no success shows."""
+    frames = with_truth(frames, truth)
+    highest = frames.groupby("episode_index")["truth"].transform("max")
+    reached = (frames["truth"] >= highest - 0.02).astype(int)
+    episode = frames["episode_index"]
+    # strictly after the first frame at the peak
+    after = reached.groupby(episode).cummax().groupby(episode).shift(1, fill_value=0).astype(bool)
+    after &= ~frames["success"].astype(bool)
+    total = frames["weight"].sum()
+    shares = frames["weight"].where(after, 0.0).groupby(frames["expert_mode"]).sum() / total
+    failed_modes = frames.loc[~frames["success"].astype(bool), "expert_mode"].unique()
+    return {
+        "total": float(shares.sum()),
+        **{str(m): float(shares[m]) for m in sorted(failed_modes)},
+    }
+
+
 def failure_peaks_by_mode(frames: pd.DataFrame, truth: pd.DataFrame) -> dict[str, dict]:
     """Per failure mode, the mean step at which an episode's progress peaks and at which its
     ground-truth stage does: a progress curve that follows a failure peaks where it fails; one
@@ -397,6 +417,9 @@ def main(cfg: PolicyBenchConfig) -> None:
             )
             analysis[task][f"{arm}_failure_weight_by_sim_progress"] = (
                 failure_weight_by_sim_progress(frames, truth)
+            )
+            analysis[task][f"{arm}_weight_after_failure_peak"] = weight_after_failure_peak(
+                frames, truth
             )
         # progress peaks do not depend on the arm: the last arm's frames serve
         analysis[task]["failure_peaks_by_mode"] = failure_peaks_by_mode(frames, truth)
