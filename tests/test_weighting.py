@@ -17,7 +17,7 @@ from srpo_lerobot.training.weighting import (
     WeightingContext,
     awr_weights,
     effective_sample_size,
-    failure_prefix_mask,
+    failure_prefix_trust,
     get_weighting,
     state_features,
     state_partition,
@@ -292,18 +292,24 @@ def test_failure_prefix_keeps_a_failure_until_it_leaves_the_success_path():
     features = np.r_[success, stall, back][:, None]
     episode_index = np.repeat([0, 1, 2], [11, 16, 13])
     is_success = episode_index == 0
-    keep = failure_prefix_mask(
-        features, episode_index, is_success, AWRConfig(prefix_tolerance=0.05, prefix_smoothing=1)
-    )
-    expected = np.r_[np.ones(11), np.ones(6), np.zeros(10), np.ones(7), np.zeros(6)].astype(bool)
-    np.testing.assert_array_equal(keep, expected)
+
+    def trust(**kwargs):
+        awr = AWRConfig(prefix_smoothing=1, prefix_discount_steps=0, **kwargs)
+        return failure_prefix_trust(features, episode_index, is_success, awr)
+
+    expected = np.r_[np.ones(11), np.ones(6), np.zeros(10), np.ones(7), np.zeros(6)]
+    np.testing.assert_array_equal(trust(prefix_tolerance=0.05), expected)
     # a wider tolerance cuts earlier: the first frame within 0.25 of the stall's 0.5 is 0.3
-    keep = failure_prefix_mask(
-        features, episode_index, is_success, AWRConfig(prefix_tolerance=0.25, prefix_smoothing=1)
+    assert trust(prefix_tolerance=0.25)[11:27].sum() == 4
+    # the discount: k steps before the cut, 1 - exp(-k / d); the cut frame itself 0
+    discounted = failure_prefix_trust(
+        features, episode_index, is_success, AWRConfig(prefix_smoothing=1, prefix_discount_steps=2)
     )
-    assert keep[11:27].sum() == 4
+    np.testing.assert_allclose(discounted[11:17], 1 - np.exp(-np.arange(5, -1, -1) / 2))
+    np.testing.assert_array_equal(discounted[:11], 1.0)
+    np.testing.assert_array_equal(discounted[17:27], 0.0)
     with pytest.raises(ValueError, match="at least one successful episode"):
-        failure_prefix_mask(features, episode_index, np.zeros(40, bool), AWRConfig())
+        failure_prefix_trust(features, episode_index, np.zeros(40, bool), AWRConfig())
 
 
 def test_awr_prefix_is_awr_state_on_successes_and_failure_prefixes(tmp_path):
@@ -342,7 +348,7 @@ def test_awr_prefix_is_awr_state_on_successes_and_failure_prefixes(tmp_path):
     )
     table.to_parquet(tmp_path / "srpo_progress.parquet")
     write_state_data(tmp_path, states)
-    awr = AWRConfig(prefix_smoothing=1)
+    awr = AWRConfig(prefix_smoothing=1, prefix_discount_steps=0)
     weighter = get_weighting("awr_prefix").make(context(tmp_path, meta=meta, awr=awr))
     weights = weighter.compute_batch_weights({"index": torch.arange(sum(lengths))})[0].numpy()
     kept = np.ones(sum(lengths), bool)
@@ -351,6 +357,17 @@ def test_awr_prefix_is_awr_state_on_successes_and_failure_prefixes(tmp_path):
     assert (weights[~kept] == 0).all() and (weights[kept] > 0).all()
     expected = np.minimum(state_relative_ratio(table[kept].reset_index(drop=True), awr, meta), 20)
     np.testing.assert_allclose(weights[kept], expected, rtol=1e-5)
+    # with the discount, each failure frame's weight scales by its trust (cut at frame 2 of 8)
+    awr = AWRConfig(prefix_smoothing=1, prefix_discount_steps=3)
+    discounted = get_weighting("awr_prefix").make(context(tmp_path, meta=meta, awr=awr))
+    discounted = discounted.compute_batch_weights({"index": torch.arange(sum(lengths))})[0]
+    trust = np.ones(sum(lengths))
+    trust[6:14] = np.r_[1 - np.exp(-np.array([2, 1, 0]) / 3), np.zeros(5)]
+    kept_now = trust > 0
+    ratio = state_relative_ratio(table[kept_now].reset_index(drop=True), awr, meta)
+    np.testing.assert_allclose(
+        discounted.numpy()[kept_now], np.minimum(ratio, 20) * trust[kept_now], rtol=1e-5
+    )
     meta.features = {}
     with pytest.raises(ValueError, match=r"awr_prefix needs an `observation\.state`"):
         get_weighting("awr_prefix").make(context(tmp_path, meta=meta))

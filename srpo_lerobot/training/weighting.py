@@ -2,7 +2,8 @@
 
 Registry `WEIGHTINGS`: `awr` (SRPO advantages, one-step AWR), `awr_state` (the same weights
 divided by each state's partition Z(s), estimated from neighbouring episodes), `awr_prefix`
-(awr_state on the successes and on each failure up to where it leaves the successes' path),
+(awr_state on the successes and on each failure up to where it leaves the successes' path,
+discounted toward that point),
 `awr_trajectory`
 (AWR on each episode's SRPO reward, the online stage's reward used offline), `bc` (all frames,
 weight 1), `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for
@@ -46,6 +47,10 @@ class AWRConfig:
     # comes within `prefix_tolerance` of the episode's highest; its later frames weigh 0.
     prefix_tolerance: float = 0.05
     prefix_smoothing: int = 5
+    # awr_prefix: a kept failure frame k steps before the cut weighs 1 - exp(-k / steps): its
+    # mistake lies shortly before it stops (a near miss slows to a halt short of the goal along
+    # the successes' own path, which no state distance tells apart). 0: no discount.
+    prefix_discount_steps: float = 10.0
 
     def __post_init__(self) -> None:
         for name in ("beta", "trajectory_beta"):
@@ -59,6 +64,11 @@ class AWRConfig:
             raise ValueError(
                 f"--awr.prefix_tolerance must be in [0, 1) (a share of a success's duration), "
                 f"got {self.prefix_tolerance}"
+            )
+        if self.prefix_discount_steps < 0:
+            raise ValueError(
+                f"--awr.prefix_discount_steps must be >= 0 (0: no discount), got "
+                f"{self.prefix_discount_steps}"
             )
         if self.prefix_smoothing < 1:
             raise ValueError(
@@ -317,11 +327,12 @@ def success_time(
     return reference_time[nearest]
 
 
-def failure_prefix_mask(
+def failure_prefix_trust(
     features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
 ) -> np.ndarray:
-    """True for the frames awr_prefix keeps: every frame of a success; a failure's frames up to
-    the first one whose success time (smoothed) comes within `prefix_tolerance` of its highest.
+    """Each frame's factor in awr_prefix: 1 for a success; for a failure, 1 - exp(-k / d) on its
+    frames up to the first one whose success time (smoothed) comes within `prefix_tolerance` of
+    its highest (k: steps before that cut, d: `prefix_discount_steps`; 1 when d = 0), 0 after.
 
     A failure's later frames show what follows its mistake (the hold of a stall, a near miss's
     idle aftermath): states no success passes through, which per-step advantages cannot discount
@@ -348,14 +359,22 @@ def failure_prefix_mask(
         smooth = smooth[: e - s]
         last = int(np.argmax(smooth >= smooth.max() - awr.prefix_tolerance))
         keep[s : s + last + 1] = True
-    return keep
+    trust = keep.astype(np.float64)
+    if awr.prefix_discount_steps > 0:
+        for s, e in zip(starts, ends, strict=True):
+            if success[s]:
+                continue
+            cut = s + int(keep[s:e].sum()) - 1
+            before = cut - np.arange(s, cut + 1)
+            trust[s : cut + 1] = 1.0 - np.exp(-before / awr.prefix_discount_steps)
+    return trust
 
 
 def prefix_weights(
     progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
 ) -> np.ndarray:
-    """awr_prefix: awr_state's clipped weights, with each failure's frames after it leaves the
-    successes' path set to 0 (the failure_prefix_mask)."""
+    """awr_prefix: awr_state's clipped weights times each frame's failure_prefix_trust (a failure
+    weighs 0 after it leaves the successes' path, and less the closer it gets to that point)."""
     if STATE_FEATURES[0] not in meta.features:
         raise ValueError(
             f"awr_prefix needs an `{STATE_FEATURES[0]}` feature, which the dataset at "
@@ -368,12 +387,13 @@ def prefix_weights(
     x = state_features(meta, [STATE_FEATURES[0]])[rows]
     episodes = progress["episode_index"].to_numpy()
     success = np.isin(episodes, success_episodes(meta))
-    keep = failure_prefix_mask(x, episodes, success, awr)
+    trust = failure_prefix_trust(x, episodes, success, awr)
+    keep = trust > 0
     weights = np.zeros(len(progress))
     # Z(s) among the kept frames only: a dropped aftermath is no neighbour to compare with
     kept = progress[keep].reset_index(drop=True)
     weights[keep] = np.minimum(state_relative_ratio(kept, awr, meta), awr.max_weight)
-    return weights
+    return weights * trust
 
 
 AWR_WEIGHTINGS = ("awr", "awr_state", "awr_prefix", "awr_trajectory")
