@@ -82,6 +82,13 @@ def test_goals_compare_the_default_with_filtered_bc_per_regime():
     assert verdict["operator"]["put_apple"] == {name: True}
     assert verdict["operator"]["select_card"] == {name: False}  # faster, but less sure
     assert "paper_mix" not in verdict
+    # another AWR weighting beside the default is judged by the same goals, under its own name
+    results["scarce"]["put_apple"]["awr_prefix"] = arm(0.7, 0.65, 0.75, 60)
+    verdict = regimes.goals(results)
+    assert verdict["scarce"]["put_apple"] == {
+        f"{default}_above_filtered_bc_disjoint_ci": True,
+        "awr_prefix_above_filtered_bc_disjoint_ci": True,
+    }
 
 
 def test_a_later_run_keeps_the_other_regimes_with_their_commands(tmp_path):
