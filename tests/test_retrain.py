@@ -153,9 +153,14 @@ def test_rounds_merge_rescore_resume_and_keep_a_history(first_run, tmp_path, mon
         "successes": 1,
     }
     assert rounds[1]["episodes_added"] == 1 and rounds[1]["sources"] == [str(expert)]
-    assert rounds[1]["train_step"] == 2 * STEPS  # continued, not restarted
+    assert rounds[1]["successes_added"] == 1 and rounds[1]["init"] == "finetune"
+    # --init=finetune (the default): a new run from the start's weights, its own schedule
+    assert rounds[1]["train_step"] == STEPS
     new_checkpoint = Path(rounds[1]["checkpoint"])
     train_config = json.loads((new_checkpoint / "train_config.json").read_text())
+    assert train_config["policy"]["pretrained_path"] == str(start.resolve())
+    assert train_config["resume"] is False and train_config["steps"] == STEPS
+    assert set(rounds[1]["seconds"]) == {"merge", "score", "train", "eval"}
     assert train_config["dataset"]["root"] == str(merged)
     assert train_config["progress_path"] == str(merged / PROGRESS_FILENAME)
     assert train_config["dataset"]["episodes"] == [0, 2]
@@ -188,9 +193,10 @@ def test_rounds_merge_rescore_resume_and_keep_a_history(first_run, tmp_path, mon
     rounds = json.loads((out / "retrain_history.json").read_text())["rounds"]
     assert [r["round"] for r in rounds] == [0, 1, 2]
     assert rounds[2]["dataset"]["episodes"] == 5 and rounds[2]["episodes_added"] == 2
-    assert rounds[2]["train_step"] == 3 * STEPS
+    assert rounds[2]["train_step"] == STEPS
     train_config = json.loads((Path(rounds[2]["checkpoint"]) / "train_config.json").read_text())
     assert train_config["dataset"]["episodes"] == [0, 2, 3, 4]
+    assert train_config["policy"]["pretrained_path"] == str(new_checkpoint)  # the last round's
     assert {root: tree_digest(root) for root in inputs} == inputs  # no input modified
 
     with pytest.raises(SystemExit, match="already appended in round 2"):
@@ -222,11 +228,11 @@ def test_bad_input_names_the_fix(first_run, tmp_path, monkeypatch):
 
 def test_a_failed_round_is_finished_by_the_rerun(first_run, tmp_path, monkeypatch):
     """Training fails (bad flag): the error says to rerun; the rerun keeps the merged, scored
-    set and redoes only the training and the eval."""
+    set and redoes only the training and the eval. --init=resume continues the start's run."""
     _, base, start = first_run
     out = tmp_path / "retrain"
     batch = rollouts(start, tmp_path / "own", seed=50)
-    args = [f"--output_dir={out}", *RETRAIN, f"--new_episodes=[{batch}]"]
+    args = [f"--output_dir={out}", *RETRAIN, "--init=resume", f"--new_episodes=[{batch}]"]
     with pytest.raises(SystemExit) as exit_info:
         run_cli(
             monkeypatch,
@@ -248,13 +254,22 @@ def test_a_failed_round_is_finished_by_the_rerun(first_run, tmp_path, monkeypatc
     assert (merged / PROGRESS_FILENAME).stat().st_mtime_ns == scored
 
 
-def test_a_decayed_cosine_schedule_is_named_with_what_to_do_instead():
-    from srpo_lerobot.pipelines.retrain import exhausted_schedule
+def test_a_resumed_schedule_that_starts_low_is_named_with_what_to_do_instead():
+    """LeRobot refits a resumed run's schedule to the new --steps: past the cosine's decay every
+    step is at the floor; before it the rate restarts part-way down (the case a check of the
+    decay steps alone misses). A fresh run (--init=finetune) is the fix."""
+    from srpo_lerobot.pipelines.retrain import decayed_schedule, resumed_learning_rate
 
-    cosine = {"scheduler": {"type": "cosine_decay_with_warmup", "num_decay_steps": 8000,
-                            "decay_lr": 3e-6, "peak_lr": 3e-4}}  # fmt: skip
-    message = exhausted_schedule(cosine, 8000)
-    assert "decay_lr=3e-06, 1.0% of the peak" in message
-    assert "Retrain on the round's merged dataset with srpo-train" in message
-    assert exhausted_schedule(cosine, 4000) is None  # still decaying: it learns
-    assert exhausted_schedule({"scheduler": None}, 8000) is None  # constant rate (ACT's preset)
+    cosine = {"scheduler": {"type": "cosine_decay_with_warmup", "num_warmup_steps": 200,
+                            "num_decay_steps": 8000, "decay_lr": 3e-6, "peak_lr": 3e-4},
+              "optimizer": {"lr": 3e-4}}  # fmt: skip
+    assert resumed_learning_rate(cosine, 8000, 9000) == pytest.approx((0.01, 0.01))
+    message = decayed_schedule(cosine, 8000, 9000)
+    assert "from 1.0% to 1.0% of its learning rate 0.0003" in message
+    assert "--init=finetune" in message
+    # 2,000 steps resumed for 1,000 more: refitted to 3,000 steps, it restarts at 25.8 %
+    low, _ = resumed_learning_rate(cosine, 2000, 3000)
+    assert low == pytest.approx(0.25 * 0.99 + 0.01)
+    assert "from 25.8%" in decayed_schedule(cosine, 2000, 3000)
+    assert decayed_schedule(cosine, 4000, 12000) is None  # half-way down a longer run: it learns
+    assert decayed_schedule({"scheduler": None}, 8000, 9000) is None  # constant (ACT's preset)

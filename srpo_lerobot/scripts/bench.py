@@ -16,6 +16,7 @@ BENCHMARKS: dict[str, str] = {
     "online_layouts": "srpo_lerobot.benchmarks.online_layouts",
     "policy": "srpo_lerobot.benchmarks.policy",
     "regimes": "srpo_lerobot.benchmarks.regimes",
+    "retrain": "srpo_lerobot.benchmarks.retrain",
 }
 
 

@@ -9,11 +9,17 @@
 A round (RETRAIN/round_XXX/) merges the previous round's training set with the new LeRobotDatasets
 (new srpo-record recordings, or srpo-eval --record_root rollouts) into a new dataset (inputs are
 never modified), re-scores it with srpo-score (success references recomputed from every success it
-now holds), continues the previous srpo-train run on it (`--resume`: same optimizer state and
-hyperparameters, `--steps` more steps) and evaluates the new checkpoint with srpo-eval on the same
-seeds every round. RETRAIN/retrain_history.json keeps one row per round; round 0 is the starting
-checkpoint's eval. Each stage's output is written atomically, so an interrupted round rerun with
-the same arguments redoes only what is missing.
+now holds; skipped when the weighting reads no progress), trains on it with srpo-train and
+evaluates the new checkpoint with srpo-eval on the same seeds every round. Where training starts
+is `--init`: `finetune` (default) loads the previous round's weights into a new run with a fresh
+optimizer and learning-rate schedule over `--steps`; `start` does the same from the starting
+checkpoint; `resume` continues the previous run (`--resume`: same optimizer state, `--steps` more
+steps), which suits a constant learning rate only: LeRobot refits a resumed schedule to the new
+total and keeps its position, so a cosine schedule trains at a fraction of its rate (warned).
+`--weighting` changes the weighting from this round on (default: the previous run's).
+RETRAIN/retrain_history.json keeps one row per round; round 0 is the starting checkpoint's eval.
+Each stage's output is written atomically, so an interrupted round rerun with the same arguments
+redoes only what is missing (an interrupted training continues from its last checkpoint).
 """
 
 import logging
@@ -23,7 +29,7 @@ import sys
 import draccus
 from lerobot.utils.utils import init_logging
 
-from srpo_lerobot.pipelines.retrain import SRPORetrainConfig, retrain
+from srpo_lerobot.pipelines.retrain import SRPORetrainConfig, retrain, round_summary
 from srpo_lerobot.utils.cli import stop_on_sigterm
 
 logger = logging.getLogger(__name__)
@@ -44,17 +50,7 @@ def main() -> None:
             "finish the round"
         )
     for row in rounds:
-        low, high = row["eval"]["success_rate_ci95"]
-        logger.info(
-            "round %d: %d episodes (+%d), step %d, success %.1f%% (95%% CI %.1f-%.1f%%)",
-            row["round"],
-            row["dataset"]["episodes"],
-            row["episodes_added"],
-            row["train_step"],
-            100 * row["eval"]["success_rate"],
-            100 * low,
-            100 * high,
-        )
+        logger.info(round_summary(row))
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ matplotlib.use("Agg")  # headless: reports are written on machines with no displ
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from matplotlib.ticker import MaxNLocator
 
 from srpo_lerobot.utils.atomic_files import atomic_path
 
@@ -128,6 +129,27 @@ def plot_success_by_round(results: dict, path: Path, levels: Sequence[float]) ->
         ax.set_title(task)
         ax.set_xlabel("round")
         ax.set_ylabel("success rate of the round's rollouts")
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend(fontsize=7, loc="lower right")
+    return save_figure(fig, path)
+
+
+def plot_retrain_rounds(results: dict, path: Path) -> Path:
+    """Retrain benchmark: each arm's held-out success per round (round 0 = the starting policy)
+    with its 95 % interval as a band, one panel per task: whether the policy's own rollouts lift
+    it round after round, and which weighting makes the most of them."""
+    tasks = list(results)
+    fig, axes = _task_axes(tasks)
+    for ax, task in zip(axes, tasks, strict=True):
+        for i, (arm, run) in enumerate(results[task].items()):
+            rounds = np.arange(len(run["success_by_round"]))
+            low, high = np.asarray(run["ci95_by_round"], dtype=float).T
+            ax.plot(rounds, run["success_by_round"], "o-", color=f"C{i}", label=arm)
+            ax.fill_between(rounds, low, high, color=f"C{i}", alpha=0.15)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_title(task)
+        ax.set_xlabel("round (0 = the starting policy)")
+        ax.set_ylabel("held-out success rate")
         ax.set_ylim(-0.02, 1.02)
         ax.legend(fontsize=7, loc="lower right")
     return save_figure(fig, path)
