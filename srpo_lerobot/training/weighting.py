@@ -289,6 +289,22 @@ def state_partition(
     return partition
 
 
+def require_observation_state(meta: LeRobotDatasetMetadata, who: str) -> None:
+    """The state-based weightings' check: `who` (e.g. "awr_prefix needs") the state feature."""
+    if STATE_FEATURES[0] not in meta.features:
+        raise ValueError(
+            f"{who} an `{STATE_FEATURES[0]}` feature, which the dataset at {meta.root} lacks; "
+            "use --weighting=awr."
+        )
+
+
+def scored_rows(progress: pd.DataFrame, meta: LeRobotDatasetMetadata) -> np.ndarray:
+    """Rows of `state_features(meta)` (all frames, sorted by `index`) for the frames the progress
+    file scores (all, or some whole episodes)."""
+    all_frames = np.sort(dataset_frames(meta)[0])
+    return np.searchsorted(all_frames, progress["index"].to_numpy())
+
+
 def state_relative_ratio(
     progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
 ) -> np.ndarray:
@@ -297,14 +313,8 @@ def state_relative_ratio(
     # exp(A / beta) unclipped (clipping before dividing by Z(s) would cap the contrast within
     # a state); the exponent is capped only so that sums of weights stay finite
     unclipped = np.exp(np.minimum(step_advantages(progress) / awr.beta, 50.0))
-    if STATE_FEATURES[0] not in meta.features:
-        raise ValueError(
-            f"awr_state and recap need an `{STATE_FEATURES[0]}` feature, which the dataset at "
-            f"{meta.root} lacks; use --weighting=awr."
-        )
-    # the frames the progress file scores (all, or some whole episodes), sorted by `index`
-    all_frames = np.sort(dataset_frames(meta)[0])
-    rows = np.searchsorted(all_frames, progress["index"].to_numpy())
+    require_observation_state(meta, "awr_state and recap need")
+    rows = scored_rows(progress, meta)
     partition = state_partition(
         unclipped,
         state_features(meta)[rows],
@@ -375,16 +385,10 @@ def prefix_weights(
 ) -> np.ndarray:
     """awr_prefix: awr_state's clipped weights times each frame's failure_prefix_trust (a failure
     weighs 0 after it leaves the successes' path, and less the closer it gets to that point)."""
-    if STATE_FEATURES[0] not in meta.features:
-        raise ValueError(
-            f"awr_prefix needs an `{STATE_FEATURES[0]}` feature, which the dataset at "
-            f"{meta.root} lacks; use --weighting=awr."
-        )
+    require_observation_state(meta, "awr_prefix needs")
     # the robot's own state only: what any robot records (measured on the scarce recording, it
     # places a failure's cut closer to the sim's truth than with the object poses added)
-    all_frames = np.sort(dataset_frames(meta)[0])
-    rows = np.searchsorted(all_frames, progress["index"].to_numpy())
-    x = state_features(meta, [STATE_FEATURES[0]])[rows]
+    x = state_features(meta, [STATE_FEATURES[0]])[scored_rows(progress, meta)]
     episodes = progress["episode_index"].to_numpy()
     success = np.isin(episodes, success_episodes(meta))
     trust = failure_prefix_trust(x, episodes, success, awr)
