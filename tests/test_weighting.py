@@ -312,6 +312,26 @@ def test_failure_prefix_keeps_a_failure_until_it_leaves_the_success_path():
         failure_prefix_trust(features, episode_index, np.zeros(40, bool), AWRConfig())
 
 
+def test_failure_prefix_weighs_a_crawl_by_its_pace_along_the_success_path():
+    success = np.linspace(0, 1, 11)  # 0.1 of the path per step
+    crawl = np.r_[np.repeat(success[:7], 4)[:25], np.full(5, 0.6)]  # a quarter pace, then holds
+    brisk = np.r_[success[:7], np.full(5, 0.6)]  # the successes' pace, then holds
+    features = np.r_[success, crawl, brisk][:, None]
+    episode_index = np.repeat([0, 1, 2], [11, 30, 12])
+
+    def trust(pace):
+        awr = AWRConfig(prefix_smoothing=1, prefix_discount_steps=0, prefix_pace=pace)
+        return failure_prefix_trust(features, episode_index, episode_index == 0, awr)
+
+    paced, unpaced = trust(True), trust(False)
+    np.testing.assert_array_equal(unpaced[11:36], 1.0)
+    # per unit of path, the crawl counts as one pass at the successes' pace
+    np.testing.assert_allclose(paced[11:36], 0.25)
+    np.testing.assert_array_equal(paced[36:41], 0.0)
+    np.testing.assert_array_equal(paced[41:48], 1.0)  # full pace is never raised above 1
+    np.testing.assert_array_equal(paced[:11], 1.0)
+
+
 def test_awr_prefix_is_awr_state_on_successes_and_failure_prefixes(tmp_path):
     from datasets import Dataset
 

@@ -51,6 +51,11 @@ class AWRConfig:
     # mistake lies shortly before it stops (a near miss slows to a halt short of the goal along
     # the successes' own path, which no state distance tells apart). 0: no discount.
     prefix_discount_steps: float = 10.0
+    # awr_prefix: a failure's kept frames also weigh its pace along the success path (success time
+    # gained per step over the kept prefix, against the successes' median duration), at most 1:
+    # a failure crawling along the path at a quarter of the successes' speed then counts, per unit
+    # of path, as one pass at their pace instead of four, and does not teach the policy to crawl.
+    prefix_pace: bool = True
 
     def __post_init__(self) -> None:
         for name in ("beta", "trajectory_beta"):
@@ -342,7 +347,8 @@ def failure_prefix_trust(
 ) -> np.ndarray:
     """Each frame's factor in awr_prefix: 1 for a success; for a failure, 1 - exp(-k / d) on its
     frames up to the first one whose success time (smoothed) comes within `prefix_tolerance` of
-    its highest (k: steps before that cut, d: `prefix_discount_steps`; 1 when d = 0), 0 after.
+    its highest (k: steps before that cut, d: `prefix_discount_steps`; 1 when d = 0), 0 after,
+    times its pace along the success path up to the cut (at most 1; `prefix_pace`).
 
     A failure's later frames show what follows its mistake (the hold of a stall, a near miss's
     idle aftermath): states no success passes through, which per-step advantages cannot discount
@@ -359,24 +365,24 @@ def failure_prefix_trust(
     failed = ~keep
     times = np.zeros(len(episode_index))
     times[failed] = success_time(features[failed], features[reference_rows], reference_time)
+    success_steps = np.median([e - s - 1 for s, e in zip(starts, ends, strict=True) if keep[s]])
     window = np.ones(awr.prefix_smoothing) / awr.prefix_smoothing
+    trust = keep.astype(np.float64)
     for s, e in zip(starts, ends, strict=True):
-        if keep[s]:
+        if success[s]:
             continue
         smooth = np.convolve(
             np.pad(times[s:e], awr.prefix_smoothing // 2, mode="edge"), window, "valid"
         )
         smooth = smooth[: e - s]
         last = int(np.argmax(smooth >= smooth.max() - awr.prefix_tolerance))
-        keep[s : s + last + 1] = True
-    trust = keep.astype(np.float64)
-    if awr.prefix_discount_steps > 0:
-        for s, e in zip(starts, ends, strict=True):
-            if success[s]:
-                continue
-            cut = s + int(keep[s:e].sum()) - 1
-            before = cut - np.arange(s, cut + 1)
-            trust[s : cut + 1] = 1.0 - np.exp(-before / awr.prefix_discount_steps)
+        trust[s : s + last + 1] = 1.0
+        if awr.prefix_discount_steps > 0:
+            before = last - np.arange(last + 1)
+            trust[s : s + last + 1] = 1.0 - np.exp(-before / awr.prefix_discount_steps)
+        if awr.prefix_pace and last > 0:
+            pace = (smooth[last] - smooth[0]) / last * max(success_steps, 1.0)
+            trust[s : s + last + 1] *= float(np.clip(pace, 0.0, 1.0))
     return trust
 
 
