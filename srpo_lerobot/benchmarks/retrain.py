@@ -94,11 +94,12 @@ class RetrainBenchConfig:
     eval_episodes: int = 100
     # The first held-out env seed.
     eval_seed: int = 200_000
-    # Clean demonstrations the starting policy is trained on, and its BC steps. The defaults aim at
-    # a starting policy that succeeds on 30-50 percent of the held-out layouts: to be measured.
-    demos: int = 20
+    # Clean demonstrations the starting policy is trained on, and its BC steps: measured on
+    # put_apple, 25 demonstrations and 8,000 steps succeed on 35 % of the held-out layouts (the
+    # protocol's 30-50 %; 20 give 20 %, 30 give 58 %: docs/benchmarks/retrain.md).
+    demos: int = 25
     # srpo-train --steps of the starting policy (BC on the demonstrations).
-    start_steps: int = 3000
+    start_steps: int = 8000
     # Training steps per round, and where a round's training starts (pipelines.retrain
     # ROUND_INITS): finetune (the last checkpoint, fresh optimizer and LR schedule), start (the
     # starting policy's weights, fresh schedule) or resume (continue the last run's schedule).
