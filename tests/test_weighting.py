@@ -238,7 +238,8 @@ def test_progress_file_from_another_dataset_is_refused(tmp_path, corrupt):
 
 def test_unknown_weighting_lists_known_ones():
     with pytest.raises(
-        ValueError, match="awr, awr_state, awr_prefix, awr_trajectory, bc, filtered_bc, rabc"
+        ValueError,
+        match="awr, awr_state, awr_prefix, awr_phase, awr_trajectory, bc, filtered_bc, rabc",
     ):
         get_weighting("ppo")
 
@@ -388,6 +389,16 @@ def test_awr_prefix_is_awr_state_on_successes_and_failure_prefixes(tmp_path):
     np.testing.assert_allclose(
         discounted.numpy()[kept_now], np.minimum(ratio, 20) * trust[kept_now], rtol=1e-5
     )
+    # awr_phase: the same weights, rescaled per phase of the success path to the successes' shares
+    phased = get_weighting("awr_phase").make(context(tmp_path, meta=meta, awr=awr))
+    phased = phased.compute_batch_weights({"index": torch.arange(sum(lengths))})[0].numpy()
+    times = np.r_[np.linspace(0, 1, 6), 0.0, 0.2, 0.4, np.full(5, 0.4), np.linspace(0, 1, 6)]
+    phase = np.minimum((times * 10).astype(int), 9)
+    success_share = np.bincount(phase[np.r_[:6, 14:20]], minlength=10) / 12
+    np.testing.assert_allclose(np.bincount(phase, phased, 10) / phased.sum(), success_share)
+    for p in np.flatnonzero(success_share):  # within a phase, awr_prefix's ratios stay
+        ours, theirs = phased[phase == p], discounted.numpy()[phase == p]
+        np.testing.assert_allclose(ours * theirs.sum(), theirs * ours.sum(), rtol=1e-5)
     meta.features = {}
-    with pytest.raises(ValueError, match=r"awr_prefix needs an `observation\.state`"):
+    with pytest.raises(ValueError, match=r"awr_prefix and awr_phase need an `observation\.state`"):
         get_weighting("awr_prefix").make(context(tmp_path, meta=meta))

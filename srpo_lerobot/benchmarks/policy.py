@@ -4,7 +4,7 @@
 
 Per task: (1) record a mixed dataset with srpo-record's default mix (7:3 successes including
 pauses and regrasps : failures of five kinds); (2) score it with srpo-score (embedded world
-model, fitted on the dataset's own frames, no labels); (3) for every arm (awr, awr_state, awr_prefix,
+model, fitted on the dataset's own frames, no labels); (3) for every arm (awr, awr_state, awr_prefix, awr_phase,
 awr_trajectory, bc, filtered_bc) and training seed, train the recipe's policy with srpo-train
 and (4) evaluate it with srpo-eval on the same evaluation seeds for every arm. Every stage
 skips what is on disk and interrupted training resumes, so a stopped benchmark continues. An

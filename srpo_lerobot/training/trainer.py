@@ -97,7 +97,7 @@ class SRPOTrainConfig(TrainPipelineConfig):
     """lerobot-train's config plus the sample weighting and what it reads."""
 
     dataset: LocalDatasetConfig = field(default_factory=LocalDatasetConfig)
-    # Sample weighting, one of srpo_lerobot.training.weighting.WEIGHTINGS: awr, awr_state, awr_prefix,
+    # Sample weighting, one of srpo_lerobot.training.weighting.WEIGHTINGS: awr, awr_state, awr_prefix, awr_phase,
     # awr_trajectory, bc, filtered_bc, rabc, recap (advantage-conditioned,
     # training.advantage_conditioning).
     weighting: str = DEFAULT_WEIGHTING

@@ -3,7 +3,8 @@
 Registry `WEIGHTINGS`: `awr` (SRPO advantages, one-step AWR), `awr_state` (the same weights
 divided by each state's partition Z(s), estimated from neighbouring episodes), `awr_prefix`
 (awr_state on the successes and on each failure up to where it leaves the successes' path,
-discounted toward that point),
+discounted toward that point), `awr_phase` (awr_prefix with each phase of the success path
+trained as much as the successes train it),
 `awr_trajectory`
 (AWR on each episode's SRPO reward, the online stage's reward used offline), `bc` (all frames,
 weight 1), `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for
@@ -56,6 +57,11 @@ class AWRConfig:
     # a failure crawling along the path at a quarter of the successes' speed then counts, per unit
     # of path, as one pass at their pace instead of four, and does not teach the policy to crawl.
     prefix_pace: bool = True
+    # awr_phase: awr_prefix's weights rescaled so that each of `phase_bins` equal phases of the
+    # success path gets the share of the weight the successes give it (failures crowd the early
+    # phases: on the scarce put_apple recording awr_prefix leaves the last two fifths, lowering
+    # and release, 21 % of the weight against filtered BC's 40 %).
+    phase_bins: int = 10
 
     def __post_init__(self) -> None:
         for name in ("beta", "trajectory_beta"):
@@ -75,6 +81,8 @@ class AWRConfig:
                 f"--awr.prefix_discount_steps must be >= 0 (0: no discount), got "
                 f"{self.prefix_discount_steps}"
             )
+        if self.phase_bins < 1:
+            raise ValueError(f"--awr.phase_bins must be >= 1 phase, got {self.phase_bins}")
         if self.prefix_smoothing < 1:
             raise ValueError(
                 f"--awr.prefix_smoothing must be >= 1 frame, got {self.prefix_smoothing}"
@@ -342,39 +350,51 @@ def success_time(
     return reference_time[nearest]
 
 
-def failure_prefix_trust(
-    features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
+def success_path_time(
+    features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, smoothing: int
 ) -> np.ndarray:
-    """Each frame's factor in awr_prefix: 1 for a success; for a failure, 1 - exp(-k / d) on its
-    frames up to the first one whose success time (smoothed) comes within `prefix_tolerance` of
-    its highest (k: steps before that cut, d: `prefix_discount_steps`; 1 when d = 0), 0 after,
-    times its pace along the success path up to the cut (at most 1; `prefix_pace`).
+    """Each frame's place along the task's successful episodes, in [0, 1]: a success's own
+    normalised time; a failure frame's nearest success frame's, smoothed over `smoothing` frames
+    of its episode. Frames sorted by episode; `success` per frame."""
+    starts = np.flatnonzero(np.r_[True, episode_index[1:] != episode_index[:-1]])
+    ends = np.r_[starts[1:], len(episode_index)]
+    success = success.astype(bool)
+    if not success.any():
+        raise ValueError("awr_prefix needs at least one successful episode as the success path")
+    times = np.zeros(len(episode_index))
+    for s, e in zip(starts, ends, strict=True):
+        if success[s]:
+            times[s:e] = np.linspace(0.0, 1.0, e - s)
+    failed = ~success
+    times[failed] = success_time(features[failed], features[success], times[success])
+    window = np.ones(smoothing) / smoothing
+    for s, e in zip(starts, ends, strict=True):
+        if not success[s]:
+            padded = np.pad(times[s:e], smoothing // 2, mode="edge")
+            times[s:e] = np.convolve(padded, window, "valid")[: e - s]
+    return times
+
+
+def prefix_trust(
+    times: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
+) -> np.ndarray:
+    """Each frame's factor in awr_prefix from its success_path_time: 1 for a success; for a
+    failure, 1 - exp(-k / d) on its frames up to the first one whose time comes within
+    `prefix_tolerance` of its highest (k: steps before that cut, d: `prefix_discount_steps`; 1 when
+    d = 0), 0 after, times its pace along the success path up to the cut (at most 1; `prefix_pace`).
 
     A failure's later frames show what follows its mistake (the hold of a stall, a near miss's
     idle aftermath): states no success passes through, which per-step advantages cannot discount
-    because every neighbour there failed too. Frames sorted by episode; `success` per frame."""
+    because every neighbour there failed too."""
     starts = np.flatnonzero(np.r_[True, episode_index[1:] != episode_index[:-1]])
     ends = np.r_[starts[1:], len(episode_index)]
-    keep = success.astype(bool).copy()
-    reference_rows = np.flatnonzero(keep)
-    if len(reference_rows) == 0:
-        raise ValueError("awr_prefix needs at least one successful episode as the success path")
-    reference_time = np.concatenate(
-        [np.linspace(0.0, 1.0, e - s) for s, e in zip(starts, ends, strict=True) if keep[s]]
-    )
-    failed = ~keep
-    times = np.zeros(len(episode_index))
-    times[failed] = success_time(features[failed], features[reference_rows], reference_time)
-    success_steps = np.median([e - s - 1 for s, e in zip(starts, ends, strict=True) if keep[s]])
-    window = np.ones(awr.prefix_smoothing) / awr.prefix_smoothing
-    trust = keep.astype(np.float64)
+    success = success.astype(bool)
+    success_steps = np.median([e - s - 1 for s, e in zip(starts, ends, strict=True) if success[s]])
+    trust = success.astype(np.float64)
     for s, e in zip(starts, ends, strict=True):
         if success[s]:
             continue
-        smooth = np.convolve(
-            np.pad(times[s:e], awr.prefix_smoothing // 2, mode="edge"), window, "valid"
-        )
-        smooth = smooth[: e - s]
+        smooth = times[s:e]
         last = int(np.argmax(smooth >= smooth.max() - awr.prefix_tolerance))
         trust[s : s + last + 1] = 1.0
         if awr.prefix_discount_steps > 0:
@@ -386,27 +406,53 @@ def failure_prefix_trust(
     return trust
 
 
-def prefix_weights(
-    progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
+def failure_prefix_trust(
+    features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
 ) -> np.ndarray:
-    """awr_prefix: awr_state's clipped weights times each frame's failure_prefix_trust (a failure
-    weighs 0 after it leaves the successes' path, and less the closer it gets to that point)."""
-    require_observation_state(meta, "awr_prefix needs")
+    """prefix_trust of the frames' success_path_time in `features` (rows sorted by episode)."""
+    times = success_path_time(features, episode_index, success, awr.prefix_smoothing)
+    return prefix_trust(times, episode_index, success, awr)
+
+
+def phase_balance(
+    weights: np.ndarray, times: np.ndarray, success: np.ndarray, bins: int
+) -> np.ndarray:
+    """`weights` rescaled so that each of `bins` equal phases of the success path (by
+    success_path_time) holds the share of the weight that the successes' frames give it: the
+    failures then change what is done in a phase, not how much each phase is trained."""
+    phase = np.minimum((np.asarray(times) * bins).astype(np.int64), bins - 1)
+    target = np.bincount(phase[success.astype(bool)], minlength=bins).astype(np.float64)
+    target /= target.sum()
+    current = np.bincount(phase, weights=weights, minlength=bins)
+    current /= max(current.sum(), 1e-300)
+    scale = np.divide(target, current, out=np.zeros(bins), where=current > 0)
+    return weights * scale[phase]
+
+
+def prefix_weights(
+    progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata, phases: int = 0
+) -> np.ndarray:
+    """awr_prefix: awr_state's clipped weights times each frame's prefix_trust (a failure weighs 0
+    after it leaves the successes' path, and less the closer it gets to that point); with
+    `phases` > 0 (awr_phase), phase-balanced along the success path."""
+    require_observation_state(meta, "awr_prefix and awr_phase need")
     # the robot's own state only: what any robot records (measured on the scarce recording, it
     # places a failure's cut closer to the sim's truth than with the object poses added)
     x = state_features(meta, [STATE_FEATURES[0]])[scored_rows(progress, meta)]
     episodes = progress["episode_index"].to_numpy()
     success = np.isin(episodes, success_episodes(meta))
-    trust = failure_prefix_trust(x, episodes, success, awr)
+    times = success_path_time(x, episodes, success, awr.prefix_smoothing)
+    trust = prefix_trust(times, episodes, success, awr)
     keep = trust > 0
     weights = np.zeros(len(progress))
     # Z(s) among the kept frames only: a dropped aftermath is no neighbour to compare with
     kept = progress[keep].reset_index(drop=True)
     weights[keep] = np.minimum(state_relative_ratio(kept, awr, meta), awr.max_weight)
-    return weights * trust
+    weights *= trust
+    return phase_balance(weights, times, success, phases) if phases else weights
 
 
-AWR_WEIGHTINGS = ("awr", "awr_state", "awr_prefix", "awr_trajectory")
+AWR_WEIGHTINGS = ("awr", "awr_state", "awr_prefix", "awr_phase", "awr_trajectory")
 # The weighting srpo-train uses unless told otherwise (docs/benchmarks/policy.md says why).
 DEFAULT_WEIGHTING = "awr_state"
 
@@ -422,6 +468,8 @@ def awr_frame_weights(
         return np.minimum(state_relative_ratio(progress, awr, meta), awr.max_weight)
     if name == "awr_prefix":
         return prefix_weights(progress, awr, meta)
+    if name == "awr_phase":
+        return prefix_weights(progress, awr, meta, phases=awr.phase_bins)
     return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)
 
 
@@ -437,6 +485,10 @@ def make_awr_state(ctx: WeightingContext) -> SampleWeighter:
 
 def make_awr_prefix(ctx: WeightingContext) -> SampleWeighter:
     return make_awr(ctx, "awr_prefix")
+
+
+def make_awr_phase(ctx: WeightingContext) -> SampleWeighter:
+    return make_awr(ctx, "awr_phase")
 
 
 def make_awr_trajectory(ctx: WeightingContext) -> SampleWeighter:
@@ -480,6 +532,7 @@ WEIGHTINGS: dict[str, Weighting] = {
     "awr": Weighting(make_awr),
     "awr_state": Weighting(make_awr_state),
     "awr_prefix": Weighting(make_awr_prefix),
+    "awr_phase": Weighting(make_awr_phase),
     "awr_trajectory": Weighting(make_awr_trajectory),
     "bc": Weighting(make_uniform, reads_progress=False),
     "filtered_bc": Weighting(make_uniform, successes_only=True, reads_progress=False),
