@@ -3,9 +3,11 @@ are never modified."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
 from lerobot.datasets import LeRobotDatasetMetadata
 from lerobot.datasets.aggregate import aggregate_datasets
 
@@ -34,8 +36,29 @@ def merge(sources: list[Path], destination: Path) -> None:
                 roots=sources,
                 aggr_root=tmp,
             )
+            restamp_episode_files(tmp)
     except ValueError as error:
         raise ValueError(
             f"cannot merge {[str(s) for s in sources]}: {error}. New episodes must be recorded "
             "with the training set's features, image size, fps and robot type."
         ) from error
+
+
+EPISODES_FILE = re.compile(r"chunk-(\d+)/file-(\d+)\.parquet$")
+
+
+def restamp_episode_files(root: Path) -> None:
+    """Point each row of meta/episodes at the file that holds it. LeRobot 0.6.1's aggregation
+    appends every source's episode rows to one file but keeps their source file numbers, so a
+    merged set whose sources had several episode files could not be merged again (its reader
+    opens files that do not exist: the second srpo-retrain round failed so)."""
+    for path in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+        chunk, file = map(int, EPISODES_FILE.search(path.as_posix()).groups())
+        table = pd.read_parquet(path)
+        if (table["meta/episodes/chunk_index"] == chunk).all() and (
+            table["meta/episodes/file_index"] == file
+        ).all():
+            continue
+        table["meta/episodes/chunk_index"] = chunk
+        table["meta/episodes/file_index"] = file
+        table.to_parquet(path, index=False)
