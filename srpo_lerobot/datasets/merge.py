@@ -51,7 +51,8 @@ def restamp_episode_files(root: Path) -> None:
     """Point each row of meta/episodes at the file that holds it. LeRobot 0.6.1's aggregation
     appends every source's episode rows to one file but keeps their source file numbers, so a
     merged set whose sources had several episode files could not be merged again (its reader
-    opens files that do not exist: the second srpo-retrain round failed so)."""
+    opens files that do not exist: the second srpo-retrain round failed so; the case of
+    huggingface/lerobot#2861, still open for the episode files in the installed 0.6.1)."""
     for path in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
         chunk, file = map(int, EPISODES_FILE.search(path.as_posix()).groups())
         table = pd.read_parquet(path)
