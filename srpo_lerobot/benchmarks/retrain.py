@@ -95,8 +95,8 @@ class RetrainBenchConfig:
     # The first held-out env seed.
     eval_seed: int = 200_000
     # Clean demonstrations the starting policy is trained on, and its BC steps: measured on
-    # put_apple, 25 demonstrations and 8,000 steps succeed on 35 % of the held-out layouts (the
-    # protocol's 30-50 %; 20 give 20 %, 30 give 58 %: docs/benchmarks/retrain.md).
+    # put_apple, 25 demonstrations and 8,000 steps succeed on 35 percent of the held-out layouts
+    # (the protocol's 30-50; 20 give 20, 30 give 58: docs/benchmarks/retrain.md).
     demos: int = 25
     # srpo-train --steps of the starting policy (BC on the demonstrations).
     start_steps: int = 8000

@@ -60,7 +60,7 @@ class AWRConfig:
     # awr_phase: awr_prefix's weights rescaled so that each of `phase_bins` equal phases of the
     # success path gets the share of the weight the successes give it (failures crowd the early
     # phases: on the scarce put_apple recording awr_prefix leaves the last two fifths, lowering
-    # and release, 21 % of the weight against filtered BC's 40 %).
+    # and release, 21 percent of the weight against filtered BC's 40).
     phase_bins: int = 10
 
     def __post_init__(self) -> None:
