@@ -360,7 +360,9 @@ def success_path_time(
     ends = np.r_[starts[1:], len(episode_index)]
     success = success.astype(bool)
     if not success.any():
-        raise ValueError("awr_prefix needs at least one successful episode as the success path")
+        raise ValueError(
+            "awr_prefix and awr_phase need at least one successful episode as the success path"
+        )
     times = np.zeros(len(episode_index))
     for s, e in zip(starts, ends, strict=True):
         if success[s]:
