@@ -313,6 +313,33 @@ def test_failure_prefix_keeps_a_failure_until_it_leaves_the_success_path():
         failure_prefix_trust(features, episode_index, np.zeros(40, bool), AWRConfig())
 
 
+def test_failure_prefix_is_cut_where_it_goes_off_the_success_path():
+    # two successes along dim 0 (dim 1: the gripper, 0.1 apart); a miss follows the same arm path
+    # but from frame 4 its gripper reads 1 (closed on nothing): its success time still rises
+    path = np.linspace(0, 1, 11)
+    successes = [np.c_[path, np.full(11, g)] for g in (0.0, 0.1)]
+    miss = np.c_[path, np.r_[np.zeros(4), np.ones(7)]]
+    features = np.concatenate([*successes, miss])
+    episode_index = np.repeat([0, 1, 2], 11)
+    is_success = episode_index < 2
+
+    def trust(quantile):
+        awr = AWRConfig(
+            prefix_smoothing=1, prefix_discount_steps=0, prefix_pace=False,
+            prefix_off_path_quantile=quantile,
+        )  # fmt: skip
+        return failure_prefix_trust(features, episode_index, is_success, awr)[22:]
+
+    np.testing.assert_array_equal(trust(0.0), 1.0)  # time alone keeps all of it
+    np.testing.assert_array_equal(trust(0.95), np.r_[np.ones(4), np.zeros(7)])
+    np.testing.assert_array_equal(trust(1.0), np.r_[np.ones(4), np.zeros(7)])
+    gone = np.c_[path, np.ones(11)]  # off the path from its first frame: nothing kept
+    features[22:] = gone
+    np.testing.assert_array_equal(trust(0.95), 0.0)
+    with pytest.raises(ValueError, match="prefix_off_path_quantile"):
+        AWRConfig(prefix_off_path_quantile=1.5)
+
+
 def test_failure_prefix_weighs_a_crawl_by_its_pace_along_the_success_path():
     success = np.linspace(0, 1, 11)  # 0.1 of the path per step
     crawl = np.r_[np.repeat(success[:7], 4)[:25], np.full(5, 0.6)]  # a quarter pace, then holds

@@ -57,6 +57,12 @@ class AWRConfig:
     # a failure crawling along the path at a quarter of the successes' speed then counts, per unit
     # of path, as one pass at their pace instead of four, and does not teach the policy to crawl.
     prefix_pace: bool = True
+    # awr_prefix: a failure is also cut where it goes off the success path: its (smoothed)
+    # distance to the nearest success frame exceeds this quantile of the successes' own distances
+    # to the other successes' nearest frame. A missed grasp closes the gripper on nothing, a state
+    # no success shows, while its nearest success frame's time still rises as the arm lifts (on the
+    # scarce put_apple recording the time alone cut grasp misses 25 steps after the miss). 0: off.
+    prefix_off_path_quantile: float = 0.95
     # awr_phase: awr_prefix's weights rescaled so that each of `phase_bins` equal phases of the
     # success path gets the share of the weight the successes give it (failures crowd the early
     # phases: on the scarce put_apple recording awr_prefix leaves the last two fifths, lowering
@@ -75,6 +81,11 @@ class AWRConfig:
             raise ValueError(
                 f"--awr.prefix_tolerance must be in [0, 1) (a share of a success's duration), "
                 f"got {self.prefix_tolerance}"
+            )
+        if not 0 <= self.prefix_off_path_quantile <= 1:
+            raise ValueError(
+                f"--awr.prefix_off_path_quantile must be in [0, 1] (0: no off-path cut), got "
+                f"{self.prefix_off_path_quantile}"
             )
         if self.prefix_discount_steps < 0:
             raise ValueError(
@@ -337,25 +348,37 @@ def state_relative_ratio(
     return unclipped / partition
 
 
-def success_time(
-    features: np.ndarray, references: np.ndarray, reference_time: np.ndarray
-) -> np.ndarray:
-    """Each row's nearest reference row (squared Euclidean) and that row's normalised time."""
+def nearest_rows(
+    features: np.ndarray,
+    references: np.ndarray,
+    groups: np.ndarray | None = None,
+    reference_groups: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's nearest reference row (Euclidean) and its distance; with `groups`, a row's own
+    group's references are skipped (leave-one-episode-out)."""
     x = torch.as_tensor(features, dtype=torch.float32)
     r = torch.as_tensor(references, dtype=torch.float32)
     nearest = np.empty(len(x), dtype=np.int64)
+    distance = np.empty(len(x))
     chunk = max(1, 2**25 // max(len(r), 1))  # ~128 MB of float32 distances at a time
     for a in range(0, len(x), chunk):
-        nearest[a : a + chunk] = torch.cdist(x[a : a + chunk], r).argmin(1).numpy()
-    return reference_time[nearest]
+        d = torch.cdist(x[a : a + chunk], r)
+        if groups is not None:
+            own = groups[a : a + chunk, None] == reference_groups[None]
+            d[torch.as_tensor(own)] = float("inf")
+        best = d.min(1)
+        nearest[a : a + chunk] = best.indices.numpy()
+        distance[a : a + chunk] = best.values.numpy()
+    return nearest, distance
 
 
 def success_path_time(
     features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, smoothing: int
-) -> np.ndarray:
-    """Each frame's place along the task's successful episodes, in [0, 1]: a success's own
-    normalised time; a failure frame's nearest success frame's, smoothed over `smoothing` frames
-    of its episode. Frames sorted by episode; `success` per frame."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each frame's place along the task's successful episodes, in [0, 1], and its distance from
+    them: a success's own normalised time and its distance to the other successes' nearest frame;
+    a failure frame's nearest success frame's time, smoothed over `smoothing` frames of its
+    episode, and the distance to that frame. Frames sorted by episode; `success` per frame."""
     starts = np.flatnonzero(np.r_[True, episode_index[1:] != episode_index[:-1]])
     ends = np.r_[starts[1:], len(episode_index)]
     success = success.astype(bool)
@@ -368,22 +391,33 @@ def success_path_time(
         if success[s]:
             times[s:e] = np.linspace(0.0, 1.0, e - s)
     failed = ~success
-    times[failed] = success_time(features[failed], features[success], times[success])
+    distance = np.empty(len(episode_index))
+    nearest, distance[failed] = nearest_rows(features[failed], features[success])
+    times[failed] = times[success][nearest]
+    own = episode_index[success]
+    _, distance[success] = nearest_rows(features[success], features[success], own, own)
     window = np.ones(smoothing) / smoothing
     for s, e in zip(starts, ends, strict=True):
         if not success[s]:
-            padded = np.pad(times[s:e], smoothing // 2, mode="edge")
-            times[s:e] = np.convolve(padded, window, "valid")[: e - s]
-    return times
+            for values in (times, distance):
+                padded = np.pad(values[s:e], smoothing // 2, mode="edge")
+                values[s:e] = np.convolve(padded, window, "valid")[: e - s]
+    return times, distance
 
 
 def prefix_trust(
-    times: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
+    times: np.ndarray,
+    distance: np.ndarray,
+    episode_index: np.ndarray,
+    success: np.ndarray,
+    awr: AWRConfig,
 ) -> np.ndarray:
     """Each frame's factor in awr_prefix from its success_path_time: 1 for a success; for a
     failure, 1 - exp(-k / d) on its frames up to the first one whose time comes within
-    `prefix_tolerance` of its highest (k: steps before that cut, d: `prefix_discount_steps`; 1 when
-    d = 0), 0 after, times its pace along the success path up to the cut (at most 1; `prefix_pace`).
+    `prefix_tolerance` of its highest, or the last one before it goes off the path (farther from
+    the successes than `prefix_off_path_quantile` of their frames are from each other), whichever
+    comes first (k: steps before that cut, d: `prefix_discount_steps`; 1 when d = 0), 0 after,
+    times its pace along the success path up to the cut (at most 1; `prefix_pace`).
 
     A failure's later frames show what follows its mistake (the hold of a stall, a near miss's
     idle aftermath): states no success passes through, which per-step advantages cannot discount
@@ -392,12 +426,19 @@ def prefix_trust(
     ends = np.r_[starts[1:], len(episode_index)]
     success = success.astype(bool)
     success_steps = np.median([e - s - 1 for s, e in zip(starts, ends, strict=True) if success[s]])
+    q = awr.prefix_off_path_quantile
+    off_path = np.quantile(distance[success], q) if q > 0 else np.inf
     trust = success.astype(np.float64)
     for s, e in zip(starts, ends, strict=True):
         if success[s]:
             continue
         smooth = times[s:e]
         last = int(np.argmax(smooth >= smooth.max() - awr.prefix_tolerance))
+        off = np.flatnonzero(distance[s:e] > off_path)
+        if len(off) and off[0] <= last:
+            if off[0] == 0:
+                continue  # off the path from its first frame: nothing kept
+            last = int(off[0]) - 1
         trust[s : s + last + 1] = 1.0
         if awr.prefix_discount_steps > 0:
             before = last - np.arange(last + 1)
@@ -412,8 +453,8 @@ def failure_prefix_trust(
     features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
 ) -> np.ndarray:
     """prefix_trust of the frames' success_path_time in `features` (rows sorted by episode)."""
-    times = success_path_time(features, episode_index, success, awr.prefix_smoothing)
-    return prefix_trust(times, episode_index, success, awr)
+    times, distance = success_path_time(features, episode_index, success, awr.prefix_smoothing)
+    return prefix_trust(times, distance, episode_index, success, awr)
 
 
 def phase_balance(
@@ -443,8 +484,8 @@ def prefix_weights(
     x = state_features(meta, [STATE_FEATURES[0]])[scored_rows(progress, meta)]
     episodes = progress["episode_index"].to_numpy()
     success = np.isin(episodes, success_episodes(meta))
-    times = success_path_time(x, episodes, success, awr.prefix_smoothing)
-    trust = prefix_trust(times, episodes, success, awr)
+    times, distance = success_path_time(x, episodes, success, awr.prefix_smoothing)
+    trust = prefix_trust(times, distance, episodes, success, awr)
     keep = trust > 0
     weights = np.zeros(len(progress))
     # Z(s) among the kept frames only: a dropped aftermath is no neighbour to compare with
