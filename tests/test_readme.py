@@ -68,6 +68,22 @@ def test_readme_links_resolve():
     assert not broken, f"README.md links to missing files: {broken}"
 
 
+# a machine's own absolute path: a scratch folder or a home, which no reader's clone has
+MACHINE_PATH = re.compile(r"(?<![\w.])/(?:tmp|home|root|Users|work)/[\w.+-]+")
+
+
+def test_results_and_docs_name_no_machine_paths():
+    """Result files and docs speak of the project only: their commands reproduce from a clone."""
+    files = [README, *(REPO / "docs").rglob("*.md"), *(REPO / "bench" / "results").glob("*")]
+    found = {}
+    for path in files:
+        if path.is_file() and path.suffix in (".md", ".json"):
+            hits = sorted(set(MACHINE_PATH.findall(path.read_text())))
+            if hits:
+                found[str(path.relative_to(REPO))] = hits
+    assert not found, f"machine paths (use paths inside the repository, e.g. outputs/...): {found}"
+
+
 def test_commands_table_names_real_commands():
     scripts, targets = console_scripts(), make_targets()
     rows = commands_table()
