@@ -239,7 +239,7 @@ def test_progress_file_from_another_dataset_is_refused(tmp_path, corrupt):
 def test_unknown_weighting_lists_known_ones():
     with pytest.raises(
         ValueError,
-        match="awr, awr_state, awr_prefix, awr_phase, awr_trajectory, bc, filtered_bc, rabc",
+        match="awr, awr_state, awr_prefix, awr_phase, awr_trajectory, path_bc, bc, filtered_bc, rabc",
     ):
         get_weighting("ppo")
 
@@ -426,6 +426,15 @@ def test_awr_prefix_is_awr_state_on_successes_and_failure_prefixes(tmp_path):
     for p in np.flatnonzero(success_share):  # within a phase, awr_prefix's ratios stay
         ours, theirs = phased[phase == p], discounted.numpy()[phase == p]
         np.testing.assert_allclose(ours * theirs.sum(), theirs * ours.sum(), rtol=1e-5)
+    # path_bc: the same kept frames and phase shares with no advantage, and no progress file read
+    (tmp_path / "srpo_progress.parquet").unlink()
+    path = get_weighting("path_bc").make(context(tmp_path, meta=meta, awr=awr))
+    path = path.compute_batch_weights({"index": torch.arange(sum(lengths))})[0].numpy()
+    np.testing.assert_allclose(np.bincount(phase, path, 10) / path.sum(), success_share)
+    for p in np.flatnonzero(success_share):  # within a phase, weights follow the trust alone
+        ours, theirs = path[phase == p], trust[phase == p]
+        np.testing.assert_allclose(ours * theirs.sum(), theirs * ours.sum(), rtol=1e-5)
+    assert not get_weighting("path_bc").reads_progress
     meta.features = {}
-    with pytest.raises(ValueError, match=r"awr_prefix and awr_phase need an `observation\.state`"):
-        get_weighting("awr_prefix").make(context(tmp_path, meta=meta))
+    with pytest.raises(ValueError, match=r"awr_prefix, awr_phase and path_bc need an `obs"):
+        get_weighting("path_bc").make(context(tmp_path, meta=meta))

@@ -32,14 +32,19 @@ from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, load_progress
 from srpo_lerobot.eval.evaluate import EVAL_INFO_FILENAME
 from srpo_lerobot.eval.statistics import wilson_interval
 from srpo_lerobot.scripts.bench import run_module
-from srpo_lerobot.training.weighting import AWR_WEIGHTINGS, AWRConfig, awr_frame_weights
+from srpo_lerobot.training.weighting import (
+    AWR_WEIGHTINGS,
+    WEIGHTINGS,
+    AWRConfig,
+    awr_frame_weights,
+)
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description, recipe_torch_device
 from srpo_lerobot.utils.paths import POLICY_RECIPES, repo_relative, without_repo_root
 from srpo_lerobot.utils.stages import Stage, StageRunner
 
-ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc", "rabc", "recap")
+ARMS = tuple(WEIGHTINGS)  # every registered weighting
 DEFAULT_ARMS = (*AWR_WEIGHTINGS, "bc", "filtered_bc")
 
 

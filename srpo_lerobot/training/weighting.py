@@ -6,7 +6,8 @@ divided by each state's partition Z(s), estimated from neighbouring episodes), `
 discounted toward that point), `awr_phase` (awr_prefix with each phase of the success path
 trained as much as the successes train it),
 `awr_trajectory`
-(AWR on each episode's SRPO reward, the online stage's reward used offline), `bc` (all frames,
+(AWR on each episode's SRPO reward, the online stage's reward used offline), `path_bc` (awr_phase's
+kept frames and phase balance without the advantage: the success path alone), `bc` (all frames,
 weight 1), `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for
 comparison); `recap` weighs every frame 1 and conditions the policy on a binary advantage
 instead (training.advantage_conditioning).
@@ -473,12 +474,18 @@ def phase_balance(
 
 
 def prefix_weights(
-    progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata, phases: int = 0
+    progress: pd.DataFrame,
+    awr: AWRConfig,
+    meta: LeRobotDatasetMetadata,
+    phases: int = 0,
+    contrast: bool = True,
 ) -> np.ndarray:
     """awr_prefix: awr_state's clipped weights times each frame's prefix_trust (a failure weighs 0
     after it leaves the successes' path, and less the closer it gets to that point); with
-    `phases` > 0 (awr_phase), phase-balanced along the success path."""
-    require_observation_state(meta, "awr_prefix and awr_phase need")
+    `phases` > 0 (awr_phase), phase-balanced along the success path; without `contrast`
+    (path_bc), every kept frame weighs its trust alone (`progress` then needs only `index` and
+    `episode_index`)."""
+    require_observation_state(meta, "awr_prefix, awr_phase and path_bc need")
     # the robot's own state only: what any robot records (measured on the scarce recording, it
     # places a failure's cut closer to the sim's truth than with the object poses added)
     x = state_features(meta, [STATE_FEATURES[0]])[scored_rows(progress, meta)]
@@ -488,9 +495,12 @@ def prefix_weights(
     trust = prefix_trust(times, distance, episodes, success, awr)
     keep = trust > 0
     weights = np.zeros(len(progress))
-    # Z(s) among the kept frames only: a dropped aftermath is no neighbour to compare with
-    kept = progress[keep].reset_index(drop=True)
-    weights[keep] = np.minimum(state_relative_ratio(kept, awr, meta), awr.max_weight)
+    if contrast:
+        # Z(s) among the kept frames only: a dropped aftermath is no neighbour to compare with
+        kept = progress[keep].reset_index(drop=True)
+        weights[keep] = np.minimum(state_relative_ratio(kept, awr, meta), awr.max_weight)
+    else:
+        weights[keep] = 1.0
     weights *= trust
     return phase_balance(weights, times, success, phases) if phases else weights
 
@@ -538,6 +548,14 @@ def make_awr_trajectory(ctx: WeightingContext) -> SampleWeighter:
     return make_awr(ctx, "awr_trajectory")
 
 
+def make_path_bc(ctx: WeightingContext) -> SampleWeighter:
+    index, episode_index = dataset_frames(ctx.meta)
+    order = np.argsort(index)
+    frames = pd.DataFrame({"index": index[order], "episode_index": episode_index[order]})
+    weights = prefix_weights(frames, ctx.awr, ctx.meta, phases=ctx.awr.phase_bins, contrast=False)
+    return IndexedWeights("path_bc", frames["index"].to_numpy(), weights, ctx.device)
+
+
 def make_uniform(ctx: WeightingContext) -> SampleWeighter:
     index, _ = dataset_frames(ctx.meta)
     return IndexedWeights("uniform", index, np.ones(len(index)), ctx.device)
@@ -577,6 +595,9 @@ WEIGHTINGS: dict[str, Weighting] = {
     "awr_prefix": Weighting(make_awr_prefix),
     "awr_phase": Weighting(make_awr_phase),
     "awr_trajectory": Weighting(make_awr_trajectory),
+    # BC on the success path: the successes and each failure up to where it leaves their path
+    # (awr_prefix's cut, discount and pace), phase-balanced as awr_phase, without the advantage
+    "path_bc": Weighting(make_path_bc, reads_progress=False),
     "bc": Weighting(make_uniform, reads_progress=False),
     "filtered_bc": Weighting(make_uniform, successes_only=True, reads_progress=False),
     "rabc": Weighting(make_rabc, fixed_per_frame=False),  # weights from each batch's chunks
