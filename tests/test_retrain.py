@@ -273,3 +273,20 @@ def test_a_resumed_schedule_that_starts_low_is_named_with_what_to_do_instead():
     assert "from 25.8%" in decayed_schedule(cosine, 2000, 3000)
     assert decayed_schedule(cosine, 4000, 12000) is None  # half-way down a longer run: it learns
     assert decayed_schedule({"scheduler": None}, 8000, 9000) is None  # constant (ACT's preset)
+
+
+def test_scratch_round_retrains_with_the_start_settings_from_new_weights(tmp_path):
+    from srpo_lerobot.pipelines.retrain import ROUND_INITS, scratch_run_args
+
+    start, later = tmp_path / "start", tmp_path / "round_1"
+    for folder, loaded in ((start, None), (later, str(start))):
+        folder.mkdir()
+        config = {"policy": {"type": "act", "pretrained_path": loaded}, "steps": 8}
+        (folder / "train_config.json").write_text(json.dumps(config))
+    rounds = [{"checkpoint": str(start)}, {"checkpoint": str(later)}]
+    assert ROUND_INITS["scratch"].weights is None and not ROUND_INITS["scratch"].resume
+    args = scratch_run_args(rounds, 5)
+    assert args == [f"--config_path={start / 'train_config.json'}", "--resume=false", "--steps=5"]
+    assert not any(a.startswith("--policy.path") for a in args)  # nothing loaded: new weights
+    with pytest.raises(ValueError, match="was itself trained from"):
+        scratch_run_args(rounds[::-1], 5)  # a start that loaded weights would load them again

@@ -158,3 +158,11 @@ def test_help_lists_the_flags(monkeypatch, capsys):
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
     assert all(f"--{flag}" in text for flag in ("rollouts_per_round", "round_init", "demos"))
+
+
+def test_rounds_trained_another_way_keep_their_own_folders():
+    config = bench_retrain.RetrainBenchConfig
+    assert bench_retrain.arm_folder(config(), "filtered_bc") == "filtered_bc"
+    scratch = config(round_init="scratch", round_steps=8000)
+    assert bench_retrain.arm_folder(scratch, "filtered_bc") == "filtered_bc_scratch_8000"
+    assert bench_retrain.arm_folder(config(round_steps=500), "bc") == "bc_finetune_500"

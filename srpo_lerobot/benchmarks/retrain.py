@@ -102,9 +102,11 @@ class RetrainBenchConfig:
     start_steps: int = 8000
     # Training steps per round, and where a round's training starts (pipelines.retrain
     # ROUND_INITS): finetune (the last checkpoint, fresh optimizer and LR schedule), start (the
-    # starting policy's weights, fresh schedule) or resume (continue the last run's schedule).
+    # starting policy's weights, fresh schedule), scratch (new weights: the whole buffer trained
+    # as the start was) or resume (continue the last run's schedule). Rounds other than the
+    # defaults' are kept in their own folders (ARM_INIT_STEPS_seedS).
     round_steps: int = 2000
-    # finetune, start or resume (pipelines.retrain.ROUND_INITS).
+    # finetune, start, scratch or resume (pipelines.retrain.ROUND_INITS).
     round_init: str = "finetune"
     # srpo-train recipe of the starting policy; the rounds keep its settings.
     policy_recipe: Path = POLICY_RECIPES / "act_state_bench.yaml"
@@ -304,6 +306,16 @@ def collect_rollouts(
     return folder / "dataset", runner.run(stage, lambda _: evaluate(eval_cfg)).seconds
 
 
+def arm_folder(cfg: RetrainBenchConfig, arm: str) -> str:
+    """The arm's folder (and stage names): rounds trained another way (--round_init,
+    --round_steps) get their own, so two such runs share the demonstrations and the start and
+    overwrite no round of each other."""
+    default = RetrainBenchConfig()
+    if (cfg.round_init, cfg.round_steps) == (default.round_init, default.round_steps):
+        return arm
+    return f"{arm}_{cfg.round_init}_{cfg.round_steps}"
+
+
 def arm_rounds(
     cfg: RetrainBenchConfig,
     task: str,
@@ -315,11 +327,11 @@ def arm_rounds(
     """One arm's rounds at one training seed, chained in `runner` (each round's rollouts read
     the previous round's checkpoint); also written as the arm's retrain_history.json (srpo-retrain's
     layout). Returns the history (round 0 = the start)."""
-    arm_dir = runner.state_dir.parent / f"{arm}_seed{seed}"
+    arm_dir = runner.state_dir.parent / f"{arm_folder(cfg, arm)}_seed{seed}"
     retrain_cfg = retrain_config(cfg, task, seed, arm, arm_dir)
     rounds, previous = [start_row], f"start_seed{seed}_train"
     for r in range(1, cfg.rounds + 1):
-        prefix = f"{arm}_seed{seed}_r{r}_"
+        prefix = f"{arm_dir.name}_r{r}_"
         round_dir = arm_dir / f"round_{r:03d}"
         checkpoint = Path(rounds[-1]["checkpoint"])
         rollouts, rollout_s = collect_rollouts(

@@ -100,11 +100,13 @@ def start_checkpoint(rounds: list[dict[str, Any]]) -> Path:
 @dataclass(frozen=True)
 class RoundInit:
     """Where a round's srpo-train run starts. `weights` picks the checkpoint a new run loads
-    (fresh optimizer, and an LR schedule fitted to the round's --steps); None continues the
-    previous round's run instead (--resume: its optimizer state and schedule position)."""
+    (fresh optimizer, and an LR schedule fitted to the round's --steps); None starts new weights
+    with the starting run's settings (a full retraining on the buffer); `resume` continues the
+    previous round's run instead (its optimizer state and schedule position)."""
 
     weights: Callable[[list[dict[str, Any]]], Path] | None
     what: str
+    resume: bool = False
 
 
 # --init: LeRobot refits a resumed run's schedule to its new --steps and keeps only its position
@@ -113,7 +115,8 @@ class RoundInit:
 ROUND_INITS: dict[str, RoundInit] = {
     "finetune": RoundInit(previous_checkpoint, "the previous round's weights, fresh schedule"),
     "start": RoundInit(start_checkpoint, "the starting checkpoint's weights, fresh schedule"),
-    "resume": RoundInit(None, "the previous round's run continued (optimizer and schedule)"),
+    "scratch": RoundInit(None, "new weights with the starting run's settings, fresh schedule"),
+    "resume": RoundInit(None, "the previous round's run continued (optimizer and schedule)", True),
 }
 
 
@@ -132,7 +135,8 @@ class SRPORetrainConfig:
     steps: int = 1000
     # Where the round's training starts (ROUND_INITS): finetune (the previous round's weights,
     # fresh optimizer and LR schedule over --steps), start (the starting checkpoint's weights,
-    # fresh schedule) or resume (continue the previous run: only for a constant learning rate).
+    # fresh schedule), scratch (new weights: a full retraining on the buffer with the starting
+    # run's settings) or resume (continue the previous run: only for a constant learning rate).
     init: str = "finetune"
     # srpo-train --weighting of the round (training.weighting.WEIGHTINGS); None: the previous
     # round's. A weighting that reads no progress (bc, filtered_bc) skips srpo-score.
@@ -412,6 +416,24 @@ def fresh_run_args(rounds: list[dict[str, Any]], weights: Path, steps: int) -> l
     ]
 
 
+def scratch_run_args(rounds: list[dict[str, Any]], steps: int) -> list[str]:
+    """A new run with the starting run's settings and new weights (the starting checkpoint was
+    trained from the recipe, so its config loads no weights), over `steps`."""
+    start = start_checkpoint(rounds)
+    loaded = train_config_of(start)["policy"].get("pretrained_path")
+    if loaded:
+        raise ValueError(
+            f"--init=scratch retrains with the starting run's settings from new weights, but the "
+            f"starting checkpoint {start} was itself trained from {loaded}; start the history from "
+            "a checkpoint trained from a recipe, or use --init=start"
+        )
+    return [
+        f"--config_path={start / TRAIN_CONFIG_NAME}",
+        "--resume=false",
+        f"--steps={steps}",
+    ]
+
+
 def round_weighting(cfg: SRPORetrainConfig, rounds: list[dict[str, Any]]) -> str:
     return cfg.weighting or train_config_of(previous_checkpoint(rounds))["weighting"]
 
@@ -429,11 +451,12 @@ def train(
     checkpoint and wall time."""
     init = ROUND_INITS[cfg.init]
     previous = previous_checkpoint(rounds)
-    start_args = (
-        resume_args(rounds, cfg.steps)
-        if init.weights is None
-        else fresh_run_args(rounds, init.weights(rounds), cfg.steps)
-    )
+    if init.resume:
+        start_args = resume_args(rounds, cfg.steps)
+    elif init.weights is None:
+        start_args = scratch_run_args(rounds, cfg.steps)
+    else:
+        start_args = fresh_run_args(rounds, init.weights(rounds), cfg.steps)
     args = [
         *start_args,
         f"--dataset.root={dataset}",
