@@ -163,6 +163,6 @@ def test_help_lists_the_flags(monkeypatch, capsys):
 def test_rounds_trained_another_way_keep_their_own_folders():
     config = bench_retrain.RetrainBenchConfig
     assert bench_retrain.arm_folder(config(), "filtered_bc") == "filtered_bc"
+    assert bench_retrain.arm_folder(config(round_steps=50), "bc") == "bc"  # redone in place
     scratch = config(round_init="scratch", round_steps=8000)
-    assert bench_retrain.arm_folder(scratch, "filtered_bc") == "filtered_bc_scratch_8000"
-    assert bench_retrain.arm_folder(config(round_steps=500), "bc") == "bc_finetune_500"
+    assert bench_retrain.arm_folder(scratch, "filtered_bc") == "filtered_bc_scratch"

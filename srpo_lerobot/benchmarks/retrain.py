@@ -104,7 +104,7 @@ class RetrainBenchConfig:
     # ROUND_INITS): finetune (the last checkpoint, fresh optimizer and LR schedule), start (the
     # starting policy's weights, fresh schedule), scratch (new weights: the whole buffer trained
     # as the start was) or resume (continue the last run's schedule). Rounds other than the
-    # defaults' are kept in their own folders (ARM_INIT_STEPS_seedS).
+    # default's are kept in their own folders (ARM_INIT_seedS).
     round_steps: int = 2000
     # finetune, start, scratch or resume (pipelines.retrain.ROUND_INITS).
     round_init: str = "finetune"
@@ -307,13 +307,10 @@ def collect_rollouts(
 
 
 def arm_folder(cfg: RetrainBenchConfig, arm: str) -> str:
-    """The arm's folder (and stage names): rounds trained another way (--round_init,
-    --round_steps) get their own, so two such runs share the demonstrations and the start and
-    overwrite no round of each other."""
-    default = RetrainBenchConfig()
-    if (cfg.round_init, cfg.round_steps) == (default.round_init, default.round_steps):
-        return arm
-    return f"{arm}_{cfg.round_init}_{cfg.round_steps}"
+    """The arm's folder (and stage names): rounds that start another way (--round_init) get
+    their own, so two such runs share the demonstrations and the start and overwrite no round of
+    each other (another --round_steps redoes the rounds in place, as any changed flag)."""
+    return arm if cfg.round_init == RetrainBenchConfig.round_init else f"{arm}_{cfg.round_init}"
 
 
 def arm_rounds(
