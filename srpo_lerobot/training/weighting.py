@@ -280,6 +280,12 @@ def state_features(meta: LeRobotDatasetMetadata, keys: list[str] | None = None) 
     return (features - features.mean(0)) / np.maximum(features.std(0), 1e-6)
 
 
+def episode_bounds(episode_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each episode's first row and one past its last, for frames sorted by episode."""
+    starts = np.flatnonzero(np.r_[True, episode_index[1:] != episode_index[:-1]])
+    return starts, np.r_[starts[1:], len(episode_index)]
+
+
 def state_partition(
     weights: np.ndarray, features: np.ndarray, episode_index: np.ndarray, neighbours: int
 ) -> np.ndarray:
@@ -290,8 +296,7 @@ def state_partition(
     crowd out the rest, and a stalled episode's hundred near-identical frames would set their own
     baseline. Frames must be sorted by episode (contiguous episodes)."""
     weights = np.asarray(weights, dtype=np.float64)
-    starts = np.flatnonzero(np.r_[True, episode_index[1:] != episode_index[:-1]])
-    ends = np.r_[starts[1:], len(weights)]
+    starts, ends = episode_bounds(episode_index)
     own = np.repeat(np.arange(len(starts)), ends - starts)
     k = min(neighbours, len(starts) - 1)
     if k == 0:
@@ -380,8 +385,7 @@ def success_path_time(
     them: a success's own normalised time and its distance to the other successes' nearest frame;
     a failure frame's nearest success frame's time, smoothed over `smoothing` frames of its
     episode, and the distance to that frame. Frames sorted by episode; `success` per frame."""
-    starts = np.flatnonzero(np.r_[True, episode_index[1:] != episode_index[:-1]])
-    ends = np.r_[starts[1:], len(episode_index)]
+    starts, ends = episode_bounds(episode_index)
     success = success.astype(bool)
     if not success.any():
         raise ValueError(
@@ -423,8 +427,7 @@ def prefix_trust(
     A failure's later frames show what follows its mistake (the hold of a stall, a near miss's
     idle aftermath): states no success passes through, which per-step advantages cannot discount
     because every neighbour there failed too."""
-    starts = np.flatnonzero(np.r_[True, episode_index[1:] != episode_index[:-1]])
-    ends = np.r_[starts[1:], len(episode_index)]
+    starts, ends = episode_bounds(episode_index)
     success = success.astype(bool)
     success_steps = np.median([e - s - 1 for s, e in zip(starts, ends, strict=True) if success[s]])
     q = awr.prefix_off_path_quantile
