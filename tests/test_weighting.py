@@ -436,5 +436,6 @@ def test_awr_prefix_is_awr_state_on_successes_and_failure_prefixes(tmp_path):
         np.testing.assert_allclose(ours * theirs.sum(), theirs * ours.sum(), rtol=1e-5)
     assert not get_weighting("path_bc").reads_progress
     meta.features = {}
-    with pytest.raises(ValueError, match=r"awr_prefix, awr_phase and path_bc need an `obs"):
+    needs_state = r"awr_prefix, awr_phase and path_bc need an `observation\.state`"
+    with pytest.raises(ValueError, match=needs_state):
         get_weighting("path_bc").make(context(tmp_path, meta=meta))

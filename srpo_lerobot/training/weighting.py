@@ -389,7 +389,8 @@ def success_path_time(
     success = success.astype(bool)
     if not success.any():
         raise ValueError(
-            "awr_prefix and awr_phase need at least one successful episode as the success path"
+            "awr_prefix, awr_phase and path_bc need at least one successful episode as the "
+            "success path"
         )
     times = np.zeros(len(episode_index))
     for s, e in zip(starts, ends, strict=True):
