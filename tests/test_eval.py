@@ -5,6 +5,7 @@ action with lerobot-eval on the registered env, and bad input fails with a messa
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -310,3 +311,50 @@ def test_policy_inputs_not_in_env_name_both_sides(tmp_path, monkeypatch):
     assert "observation.images.top" in message and "(14,)" in message  # what the policy reads
     assert "observation.images.front" in message and "(8,)" in message  # what the env provides
     assert not (tmp_path / "eval_info.json").exists()
+
+
+def test_action_noise_explores_reproducibly(checkpoint, tmp_path, monkeypatch):
+    """--action_noise: each recorded action is the policy's own plus the episode's AR(1) draw on
+    the seven joint targets (the gripper untouched), drawn from the env seed alone (two workers
+    roll out the same episodes), and the rollouts leave the noise-free ones."""
+    from srpo_lerobot.eval.policy_decider import JointNoise
+
+    home = np.append(XArm7Env(TASK, render_mode=None).home_qpos, 0.0).astype(np.float32)
+    recorded = RecordedActions(monkeypatch)
+    clean = evaluate(eval_config(checkpoint, tmp_path / "clean", num_episodes=2))
+    recorded.take()
+    noisy_cfg = eval_config(
+        checkpoint,
+        tmp_path / "noisy",
+        num_episodes=2,
+        action_noise=0.05,
+        record_root=tmp_path / "ds",
+    )
+    noisy = evaluate(noisy_cfg)
+    chosen = recorded.take()  # normalised, as select_action returns them
+    dataset = LeRobotDataset("local/ds", root=tmp_path / "ds", video_backend="pyav")
+    for episode, policy_actions in enumerate(chosen):
+        frames = dataset.meta.episodes[episode]
+        start, stop = frames["dataset_from_index"], frames["dataset_to_index"]
+        executed = np.stack([dataset.hf_dataset[i]["action"].numpy() for i in range(start, stop)])
+        own = policy_actions * 0.3 + home  # the checkpoint's action statistics (save_tiny_act)
+        noise = JointNoise(0.05, 0.8)
+        state = noise.start(noisy["per_episode"][episode]["seed"])
+        expected = np.stack([noise.add(state, a[None])[0] for a in own])
+        np.testing.assert_allclose(executed, expected, atol=1e-5)
+        np.testing.assert_allclose(executed[:, 7], own[:, 7], atol=1e-5)  # gripper as chosen
+        assert np.abs(executed[:, :7] - own[:, :7]).max() > 0.01
+    two_workers = replace(noisy_cfg, output_dir=tmp_path / "two", record_root=None, num_workers=2)
+    parallel = evaluate(two_workers)
+    assert parallel["per_episode"] == noisy["per_episode"]
+    assert [r["final_progress"] for r in noisy["per_episode"]] != [
+        r["final_progress"] for r in clean["per_episode"]
+    ]
+
+
+def test_bad_action_noise_is_refused(checkpoint, tmp_path):
+    bad = {"--action_noise": {"action_noise": -0.1},
+           "--action_noise_smoothing": {"action_noise_smoothing": 1.0}}  # fmt: skip
+    for flag, overrides in bad.items():
+        with pytest.raises(ValueError, match=flag):
+            evaluate(eval_config(checkpoint, tmp_path, **overrides))

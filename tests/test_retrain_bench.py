@@ -129,6 +129,18 @@ def test_retrain_bench_schema_reuse_and_rounds_without_success(tmp_path, monkeyp
     assert rerun == {f"filtered_bc_seed0_r1_{s}" for s in ("rollouts", "merge", "train", "eval")}
     assert fewer["put_apple"]["filtered_bc"]["buffer_episodes_by_round"] == [2, 5]
 
+    # exploring rollouts: the start reused, the round in its own folder with noisy rollouts and
+    # a noise-free held-out evaluation; no earlier stage rewritten
+    noisy = ["--arms=[filtered_bc]", "--rounds=1", "--rollouts_per_round=2", "--rollout_noise=0.05"]
+    explored = _run(monkeypatch, work, tmp_path / "noisy.json", *noisy)
+    stamped = stamps(work)
+    assert {name for name in after if stamped[name] != after[name]} == set()
+    arm_dir = work / "put_apple" / "filtered_bc_noise0.05_seed0" / "round_001"
+    configs = [json.loads((arm_dir / d / "eval_info.json").read_text())["config"]
+               for d in ("rollouts/eval", "eval")]  # fmt: skip
+    assert [c["action_noise"] for c in configs] == [0.05, 0.0]
+    assert explored["_meta"]["protocol"]["put_apple"]["rollout_noise"] == 0.05
+
 
 def test_rollout_layouts_must_not_be_held_out_ones(tmp_path, monkeypatch):
     """Rounds 1-3 of 100 rollouts from 199,950 would train on evaluation layouts: refused."""
@@ -166,3 +178,5 @@ def test_rounds_trained_another_way_keep_their_own_folders():
     assert bench_retrain.arm_folder(config(round_steps=50), "bc") == "bc"  # redone in place
     scratch = config(round_init="scratch", round_steps=8000)
     assert bench_retrain.arm_folder(scratch, "filtered_bc") == "filtered_bc_scratch"
+    explore = config(rollout_noise=0.01)
+    assert bench_retrain.arm_folder(explore, "awr_state") == "awr_state_noise0.01"

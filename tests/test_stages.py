@@ -102,3 +102,30 @@ def test_reused_stage_reports_the_seconds_of_the_run_that_did_the_work(tmp_path:
 def test_in_process_stages_are_described_by_every_argument() -> None:
     assert describe("fit", steps=500, camera="front") == ["fit", "--steps=500", '--camera="front"']
     assert describe("fit", steps=500) != describe("fit", steps=501)
+
+
+def test_an_option_added_later_keys_a_stage_only_when_set() -> None:
+    """A config field marked KEY_WHEN_SET at its default leaves the key the config had before
+    the field existed (stored stages stay reusable); set, it changes the key. Unmarked configs
+    are described as `asdict` gives them."""
+    from dataclasses import asdict, dataclass, field
+
+    from srpo_lerobot.utils.stages import KEY_WHEN_SET
+
+    @dataclass
+    class Inner:
+        steps: int = 5
+
+    @dataclass
+    class Before:
+        inner: Inner = field(default_factory=Inner)
+        path: Path = Path("out")
+
+    @dataclass
+    class After(Before):
+        noise: float = field(default=0.0, metadata={KEY_WHEN_SET: True})
+
+    assert describe("eval", config=Before()) == describe("eval", config=asdict(Before()))
+    assert describe("eval", config=After()) == describe("eval", config=Before())
+    assert describe("eval", config=After(noise=0.01)) != describe("eval", config=Before())
+    assert describe("eval", config=After(inner=Inner(6))) != describe("eval", config=After())

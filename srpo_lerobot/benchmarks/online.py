@@ -23,7 +23,7 @@ it); round 0 is the one-shot policy itself; null if none did. Each seed's own fi
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -177,7 +177,7 @@ def world_model(cfg: OnlineBenchConfig, task: str, runner: StageRunner, camera: 
     fit_cfg = WorldModelConfig(steps=cfg.world_model_steps)
     fit = Stage(
         f"world_model_{camera}",
-        describe("fit_world_model", config=asdict(fit_cfg), camera=camera, seed=cfg.seed),
+        describe("fit_world_model", config=fit_cfg, camera=camera, seed=cfg.seed),
         out / "model.safetensors",
         upstream=["encoder_data"],
         clear=out,

@@ -88,6 +88,11 @@ class RetrainBenchConfig:
     rollouts_per_round: int = 100
     # Round 1's first rollout env seed (clear of the evaluation's and the recipe's validation seeds).
     rollout_seed: int = 300_000
+    # Exploring rollouts: srpo-eval's --action_noise (rad, smoothed noise on the joint targets)
+    # while the rounds' rollouts are recorded; the held-out evaluations stay noise-free. 0: the
+    # deterministic policy, which only succeeds again on layouts it already solves. Noisy rounds
+    # are kept in their own folders (ARM_noiseSTD_seedS).
+    rollout_noise: float = 0.0
     # Held-out evaluation of every round: env seeds eval_seed .. eval_seed + eval_episodes - 1,
     # the same for every round, arm and seed (srpo-bench policy's evaluation seeds); the rollouts'
     # seeds must stay clear of them.
@@ -173,7 +178,7 @@ def validate(cfg: RetrainBenchConfig) -> None:
     for arm in cfg.arms:
         get_weighting(arm)
     lows = {"rounds": 0, "rollouts_per_round": 1, "eval_episodes": 1, "demos": 1,
-            "start_steps": 1}  # fmt: skip
+            "start_steps": 1, "rollout_noise": 0}  # fmt: skip
     for name, low in lows.items():
         if getattr(cfg, name) < low:
             raise ValueError(f"--{name} must be >= {low}, got {getattr(cfg, name)}")
@@ -227,7 +232,7 @@ def record_demos(cfg: RetrainBenchConfig, task: str, runner: StageRunner) -> tup
     )
     stage = Stage(
         "record",
-        describe("srpo-record", config=asdict(record_cfg)),
+        describe("srpo-record", config=record_cfg),
         demos / "meta" / "info.json",
         resume_argv=["--resume=true"],
         partial=demos / "meta" / "info.json",
@@ -291,10 +296,11 @@ def collect_rollouts(
         num_videos=0,
         episode_length=cfg.episode_length,
         record_root=folder / "dataset",
+        action_noise=cfg.rollout_noise,
     )
     stage = Stage(
         name,
-        describe("srpo-eval", config=asdict(eval_cfg)),
+        describe("srpo-eval", config=eval_cfg),
         folder / "eval" / EVAL_INFO_FILENAME,  # written after the recording's last commit
         upstream=upstream,
         clear=folder,
@@ -307,10 +313,12 @@ def collect_rollouts(
 
 
 def arm_folder(cfg: RetrainBenchConfig, arm: str) -> str:
-    """The arm's folder (and stage names): rounds that start another way (--round_init) get
-    their own, so two such runs share the demonstrations and the start and overwrite no round of
-    each other (another --round_steps redoes the rounds in place, as any changed flag)."""
-    return arm if cfg.round_init == RetrainBenchConfig.round_init else f"{arm}_{cfg.round_init}"
+    """The arm's folder (and stage names): rounds that start another way (--round_init) or
+    explore (--rollout_noise) get their own, so such runs share the demonstrations and the start
+    and overwrite no round of each other (another --round_steps redoes the rounds in place, as
+    any changed flag)."""
+    name = arm if cfg.round_init == RetrainBenchConfig.round_init else f"{arm}_{cfg.round_init}"
+    return f"{name}_noise{cfg.rollout_noise:g}" if cfg.rollout_noise else name
 
 
 def arm_rounds(
@@ -406,6 +414,7 @@ def protocol(cfg: RetrainBenchConfig) -> dict[str, Any]:
         "round_init": cfg.round_init,
         "rollouts_per_round": cfg.rollouts_per_round,
         "rollout_seed": cfg.rollout_seed,
+        "rollout_noise": cfg.rollout_noise,
         "eval_episodes": cfg.eval_episodes,
         "eval_seed": cfg.eval_seed,
         "episode_length": cfg.episode_length,

@@ -28,13 +28,14 @@ from sim_xarm7.recording import dataset_features
 from sim_xarm7.tasks import ENV_STATE_DIM, TASKS
 from srpo_lerobot.datasets.checkpointed_dataset import CheckpointedDataset
 from srpo_lerobot.datasets.recording import ROBOT_TYPE
-from srpo_lerobot.eval.policy_decider import make_policy_deciders
+from srpo_lerobot.eval.policy_decider import JointNoise, make_policy_deciders
 from srpo_lerobot.eval.runner import Episode, EpisodeSpec, run_episodes
 from srpo_lerobot.eval.sim_pool import SimPool
 from srpo_lerobot.eval.statistics import aggregate, lerobot_aggregates
 from srpo_lerobot.eval.videos import video_path, write_video_atomically
 from srpo_lerobot.training.advantage_conditioning import indicator_target
 from srpo_lerobot.utils.atomic_files import write_json_atomically
+from srpo_lerobot.utils.stages import KEY_WHEN_SET
 
 logger = logging.getLogger(__name__)
 
@@ -83,6 +84,13 @@ class SRPOEvalConfig:
     swap_targets: bool = False
     # Also record every rollout into a new LeRobotDataset at this root (must not exist).
     record_root: Path | None = None
+    # Exploring rollouts: smoothed Gaussian noise (rad, its stationary std) added to the policy's
+    # joint targets, not the gripper, as the sim's `jitter` operator shakes them; 0 = the policy's
+    # own actions. A recording stores the executed (noisy) actions. Episode i's noise depends on
+    # its env seed alone.
+    action_noise: float = field(default=0.0, metadata={KEY_WHEN_SET: True})
+    # Step-to-step correlation of that noise (0 = white; the jitter mode uses 0.8).
+    action_noise_smoothing: float = field(default=0.8, metadata={KEY_WHEN_SET: True})
 
 
 @dataclass
@@ -240,6 +248,11 @@ def validate(cfg: SRPOEvalConfig) -> None:
             raise ValueError(f"--{name} must be >= {low}, got {getattr(cfg, name)}")
     if cfg.episode_length is not None and cfg.episode_length < 1:
         raise ValueError(f"--episode_length must be >= 1 (or omitted), got {cfg.episode_length}")
+    if cfg.action_noise < 0 or not 0 <= cfg.action_noise_smoothing < 1:
+        raise ValueError(
+            f"--action_noise must be >= 0 and --action_noise_smoothing in [0, 1), got "
+            f"{cfg.action_noise} and {cfg.action_noise_smoothing}"
+        )
     if cfg.task not in TASKS:
         raise ValueError(f"unknown task {cfg.task!r}; valid tasks: {', '.join(sorted(TASKS))}")
     if cfg.record_root is not None and Path(cfg.record_root).exists():
@@ -291,7 +304,10 @@ def evaluate(cfg: SRPOEvalConfig) -> dict[str, Any]:
     recording = None
     progress = tqdm(total=cfg.num_episodes, unit="ep", desc="srpo-eval", dynamic_ncols=True)
     try:
-        deciders = make_policy_deciders(policy_cfg, env_cfg, num_groups(cfg))
+        noise = (
+            JointNoise(cfg.action_noise, cfg.action_noise_smoothing) if cfg.action_noise else None
+        )
+        deciders = make_policy_deciders(policy_cfg, env_cfg, num_groups(cfg), noise)
         recording = open_recording(cfg, policy_cfg)
         specs = episode_specs(cfg, policy_cfg)
         for episode in run_episodes(specs, sim, deciders, cfg.batch_size):

@@ -12,6 +12,7 @@ policy's draws depend on the group's episodes, as in lerobot-eval.
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -24,6 +25,35 @@ from lerobot.utils.constants import ACTION
 from lerobot.utils.random_utils import get_rng_state, set_rng_state, set_seed
 
 from srpo_lerobot.eval.runner import Episode
+
+JOINTS = 7  # the action's joint targets; the eighth entry is the gripper
+NOISE_STREAM = 7_001  # keeps an episode's noise apart from anything else seeded by its env seed
+
+
+@dataclass(frozen=True)
+class JointNoise:
+    """Exploring rollouts: an AR(1) process per episode on the joint targets,
+    n_t = rho n_{t-1} + sqrt(1 - rho^2) std eps_t, stationary from the first step (n_0 ~ N(0, std)),
+    drawn from the episode's env seed alone, so a rollout is reproducible in any group or worker."""
+
+    std: float
+    smoothing: float
+
+    def start(self, seed: int) -> dict[str, Any]:
+        rng = np.random.default_rng([seed, NOISE_STREAM])
+        return {"rng": rng, "noise": None}
+
+    def add(self, state: dict[str, Any], action: np.ndarray) -> np.ndarray:
+        draw = state["rng"].normal(0.0, self.std, JOINTS)
+        rho = self.smoothing
+        state["noise"] = (
+            draw
+            if state["noise"] is None
+            else (rho * state["noise"] + np.sqrt(1.0 - rho**2) * draw)
+        )
+        noisy = action.copy()
+        noisy[..., :JOINTS] += state["noise"].astype(action.dtype)
+        return noisy
 
 
 def stack_observations(observations: list[dict[str, Any]]) -> dict[str, Any]:
@@ -44,8 +74,11 @@ class PolicyDecider:
     env stays in the batch with its last observation (its action dropped), so the policy's
     queues keep their batch shape, as lerobot-eval's vector envs keep stepping."""
 
-    def __init__(self, policy: PreTrainedPolicy, processors: tuple):
+    def __init__(
+        self, policy: PreTrainedPolicy, processors: tuple, noise: JointNoise | None = None
+    ):
         self.policy = policy
+        self.noise = noise
         self.preprocessor, self.postprocessor, self.env_preprocessor, self.env_postprocessor = (
             processors
         )
@@ -55,6 +88,9 @@ class PolicyDecider:
         set_seed(group[0].spec.seed)
         self.policy.reset()
         self._random_state = get_rng_state()
+        if self.noise is not None:
+            for episode in group:
+                episode.decisions = self.noise.start(episode.spec.seed)
 
     def decide(self, group: list[Episode]) -> list[np.ndarray | None]:
         set_rng_state(self._random_state)
@@ -66,14 +102,21 @@ class PolicyDecider:
         action = self.env_postprocessor({ACTION: self.postprocessor(action)})[ACTION]
         self._random_state = get_rng_state()
         actions = action.to("cpu").numpy()
-        return [None if e.done else actions[row : row + 1] for row, e in enumerate(group)]
+        chosen = [None if e.done else actions[row : row + 1] for row, e in enumerate(group)]
+        if self.noise is None:
+            return chosen
+        return [
+            a if a is None else self.noise.add(e.decisions, a)
+            for e, a in zip(group, chosen, strict=True)
+        ]
 
 
 def make_policy_deciders(
-    policy_cfg: PreTrainedConfig, env_cfg: EnvConfig, count: int
+    policy_cfg: PreTrainedConfig, env_cfg: EnvConfig, count: int, noise: JointNoise | None = None
 ) -> list[PolicyDecider]:
     """`count` deciders over copies of one loaded policy (weights loaded once, as lerobot-eval
-    loads them: config, weights, the checkpoint's processors and the env's)."""
+    loads them: config, weights, the checkpoint's processors and the env's), each adding
+    `noise` to its actions when given."""
     policy = make_policy(policy_cfg, env_cfg=env_cfg)
     policy.eval()
     processors = (
@@ -84,7 +127,7 @@ def make_policy_deciders(
         ),
         *make_env_pre_post_processors(env_cfg, policy_cfg),
     )
-    deciders = [PolicyDecider(policy, processors)]
+    deciders = [PolicyDecider(policy, processors, noise)]
     for _ in range(count - 1):
-        deciders.append(PolicyDecider(copy.deepcopy(policy), copy.deepcopy(processors)))
+        deciders.append(PolicyDecider(copy.deepcopy(policy), copy.deepcopy(processors), noise))
     return deciders

@@ -8,7 +8,7 @@ import json
 import logging
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -211,7 +211,7 @@ def run_eval(
     eval_cfg = eval_config(cfg, checkpoint, output_dir)
     stage = Stage(
         name,
-        describe("srpo-eval", config=asdict(eval_cfg)),
+        describe("srpo-eval", config=eval_cfg),
         output_dir / EVAL_INFO_FILENAME,
         upstream=list(upstream),
         clear=output_dir,
@@ -293,7 +293,7 @@ def score(
     score_cfg = score_config(cfg, dataset)
     stage = Stage(
         name,
-        describe("srpo-score", config=asdict(score_cfg)),
+        describe("srpo-score", config=score_cfg),
         dataset / PROGRESS_FILENAME,
         upstream=list(upstream),
     )

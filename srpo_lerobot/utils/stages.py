@@ -5,6 +5,9 @@ process, a description of every argument), the SHA-256 of each recipe file it re
 of the stages whose outputs it reads. A finished stage is reused only when its stored key equals
 the key asked for and its output still exists; an interrupted stage with the same key continues
 from what it left (when the stage knows how to resume); anything else starts over from scratch.
+
+A config dataclass option added after stages were stored is marked `KEY_WHEN_SET`: it enters a
+key only when set to something other than its default, so adding it keeps every stored stage.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import logging
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +27,8 @@ from srpo_lerobot.utils.atomic_files import write_json_atomically
 logger = logging.getLogger(__name__)
 
 RECIPE_FLAG = "--config_path="
+# A config field's metadata {KEY_WHEN_SET: True}: in a stage key only when not its default.
+KEY_WHEN_SET = "stage_key_when_set"
 
 
 def file_digest(path: Path) -> str:
@@ -113,9 +118,35 @@ class StageRunner:
         return StageResult(seconds, reused=False)
 
 
+def field_default(f) -> Any:
+    if f.default is not MISSING:
+        return f.default
+    return f.default_factory() if f.default_factory is not MISSING else MISSING
+
+
+def key_value(value: Any) -> Any:
+    """`value` as a stage key reads it: dataclasses as `asdict` gives them, less the
+    KEY_WHEN_SET fields left at their defaults."""
+    if is_dataclass(value) and not isinstance(value, type):
+        return {
+            f.name: key_value(getattr(value, f.name))
+            for f in fields(value)
+            if not (f.metadata.get(KEY_WHEN_SET) and getattr(value, f.name) == field_default(f))
+        }
+    if isinstance(value, (list, tuple)):
+        return type(value)(key_value(v) for v in value)
+    if isinstance(value, dict):
+        return {k: key_value(v) for k, v in value.items()}
+    return value
+
+
 def describe(name: str, **arguments: Any) -> list[str]:
-    """An in-process stage's command: its function name and every argument, as strings."""
+    """An in-process stage's command: its function name and every argument (config dataclasses
+    by `key_value`), as strings."""
     return [
         name,
-        *(f"--{k}={json.dumps(v, sort_keys=True, default=str)}" for k, v in arguments.items()),
+        *(
+            f"--{k}={json.dumps(key_value(v), sort_keys=True, default=str)}"
+            for k, v in arguments.items()
+        ),
     ]
