@@ -379,12 +379,18 @@ def nearest_rows(
 
 
 def success_path_time(
-    features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, smoothing: int
+    features: np.ndarray,
+    episode_index: np.ndarray,
+    success: np.ndarray,
+    smoothing: int,
+    success_distances: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each frame's place along the task's successful episodes, in [0, 1], and its distance from
-    them: a success's own normalised time and its distance to the other successes' nearest frame;
-    a failure frame's nearest success frame's time, smoothed over `smoothing` frames of its
-    episode, and the distance to that frame. Frames sorted by episode; `success` per frame."""
+    them: a success's own normalised time and its distance to the other successes' nearest frame
+    (NaN without `success_distances`, which only the off-path cut reads: it costs the successes'
+    frames squared); a failure frame's nearest success frame's time, smoothed over `smoothing`
+    frames of its episode, and the distance to that frame. Frames sorted by episode; `success`
+    per frame."""
     starts, ends = episode_bounds(episode_index)
     success = success.astype(bool)
     if not success.any():
@@ -400,8 +406,10 @@ def success_path_time(
     distance = np.empty(len(episode_index))
     nearest, distance[failed] = nearest_rows(features[failed], features[success])
     times[failed] = times[success][nearest]
-    own = episode_index[success]
-    _, distance[success] = nearest_rows(features[success], features[success], own, own)
+    distance[success] = np.nan
+    if success_distances:
+        own = episode_index[success]
+        _, distance[success] = nearest_rows(features[success], features[success], own, own)
     window = np.ones(smoothing) / smoothing
     for s, e in zip(starts, ends, strict=True):
         if not success[s]:
@@ -458,7 +466,9 @@ def failure_prefix_trust(
     features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
 ) -> np.ndarray:
     """prefix_trust of the frames' success_path_time in `features` (rows sorted by episode)."""
-    times, distance = success_path_time(features, episode_index, success, awr.prefix_smoothing)
+    times, distance = success_path_time(
+        features, episode_index, success, awr.prefix_smoothing, awr.prefix_off_path_quantile > 0
+    )
     return prefix_trust(times, distance, episode_index, success, awr)
 
 
@@ -495,7 +505,9 @@ def prefix_weights(
     x = state_features(meta, [STATE_FEATURES[0]])[scored_rows(progress, meta)]
     episodes = progress["episode_index"].to_numpy()
     success = np.isin(episodes, success_episodes(meta))
-    times, distance = success_path_time(x, episodes, success, awr.prefix_smoothing)
+    times, distance = success_path_time(
+        x, episodes, success, awr.prefix_smoothing, awr.prefix_off_path_quantile > 0
+    )
     trust = prefix_trust(times, distance, episodes, success, awr)
     keep = trust > 0
     weights = np.zeros(len(progress))
