@@ -23,8 +23,8 @@ a bounded set of the task's successful episodes (the references):
 - h: median, over the references' frames, of the distance to the nearest frame of another
   reference (how far two successes at the same state typically are).
 
-Cost per episode O(T * K * L) distances plus O(T * K * L) filter updates; memory: the K
-references' features of one task.
+Cost per episode O(T * K * L) distances plus O(T * K * L) filter updates (one sparse
+matrix-vector product per step); memory: the K references' features of one task.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 
 from srpo_lerobot.rewards.srpo.progress import running_mean
 
@@ -158,10 +159,15 @@ def aligned_progress(
     emission = np.exp(-(d2 - nearest) / (2 * bandwidth * bandwidth))
     kernel = np.exp(-((STEPS - SPEED) ** 2) / (2 * SPREAD * SPREAD))
     kernel /= kernel.sum()
-    # where a move by k frames lands, clamped at the reference's first and last frame
-    targets = [np.clip(position + k, 0, lengths[ref_of] - 1) + starts[ref_of] for k in STEPS]
-    uniform = 1.0 / lengths[ref_of]
+    # the transition as one sparse matrix: a move by k frames lands at position + k, clamped at
+    # the reference's first and last frame (one matrix-vector product per step)
     size = len(position)
+    targets = [np.clip(position + k, 0, lengths[ref_of] - 1) + starts[ref_of] for k in STEPS]
+    transition = sparse.csr_matrix(
+        (np.repeat(kernel, size), (np.concatenate(targets), np.tile(np.arange(size), len(STEPS)))),
+        shape=(size, size),
+    )
+    uniform = 1.0 / lengths[ref_of]
 
     def normalise(a: np.ndarray, fallback: np.ndarray) -> np.ndarray:
         total = np.add.reduceat(a, starts)[ref_of]
@@ -175,10 +181,7 @@ def aligned_progress(
     )
     out[0] = np.add.reduceat(alpha * tau, starts)
     for t in range(1, len(query)):
-        moved = sum(
-            w * np.bincount(target, weights=alpha, minlength=size)
-            for w, target in zip(kernel, targets, strict=True)
-        )
+        moved = transition @ alpha
         alpha = normalise(((1 - jump) * moved + jump * uniform) * emission[t], emission[t])
         out[t] = np.add.reduceat(alpha * tau, starts)
     return out.mean(axis=1)
