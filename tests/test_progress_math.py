@@ -218,6 +218,8 @@ def test_task_metrics_and_average_skip_missing_values():
     m = task_metrics(s, f, success_truths=s, failure_truths=[np.zeros(7), np.zeros(5)])
     assert m["SC"] == pytest.approx(1) and m["Mono"] == 1 and m["SMD"] > 0
     assert np.isnan(m["GT_spearman_failure"])  # flat truth: no ranking to compare with
+    assert m["GT_mae_failure"] == pytest.approx((0.15 + 0.25) / 2)  # but a distance from it
+    assert m["GT_mae_success"] == 0.0
     avg = average_metrics({"a": {"SC": 1.0}, "b": {"SC": float("nan")}, "c": {"SC": 0.5}})
     assert avg["SC"] == 0.75
 

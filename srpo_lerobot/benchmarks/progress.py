@@ -344,6 +344,7 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
             "SMD": "(mean_s - mean_f) / pooled std of final progress",
             "start_gap": "|mean first-step progress of failures - that of successes|",
             "GT_spearman_*": "mean per-episode Spearman(predicted progress, sim ground-truth stage progress)",
+            "GT_mae_*": "mean per-episode mean |predicted progress - sim ground-truth stage progress|",
             "stage_retrieval": "per encoder (and perfect feature): mean per-episode Spearman(ground truth, normalised time of each frame's nearest frame among the task's other successes), successes and failures; what the features alone tell of where a frame is",
         },
         "methods": list(cfg.methods),

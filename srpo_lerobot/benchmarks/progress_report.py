@@ -18,6 +18,7 @@ METRIC_NAMES = (
     "start_gap",
     "GT_spearman_success",
     "GT_spearman_failure",
+    "GT_mae_failure",
 )
 
 # Cumulative-context aggregations the perfect features are scored with (`last` is not cumulative).

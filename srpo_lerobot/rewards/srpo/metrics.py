@@ -108,6 +108,16 @@ def ground_truth_spearman(curves: Sequence[np.ndarray], truths: Sequence[np.ndar
     return float(np.mean(values)) if values else float("nan")
 
 
+def ground_truth_mae(curves: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> float:
+    """Mean per-episode mean |predicted - ground-truth progress|: how far a curve sits from the
+    truth on the truth's own [0, 1] scale. Unlike the Spearman it scores flat stretches too (a
+    stall's truth wobbles by ~0.001, and its ranks are noise)."""
+    values = [
+        np.mean(np.abs(np.asarray(c) - np.asarray(t))) for c, t in zip(curves, truths, strict=True)
+    ]
+    return float(np.mean(values)) if values else float("nan")
+
+
 def task_metrics(
     success_curves: Sequence[np.ndarray],
     failure_curves: Sequence[np.ndarray],
@@ -131,8 +141,10 @@ def task_metrics(
     }
     if success_truths is not None:
         out["GT_spearman_success"] = ground_truth_spearman(success_curves, success_truths)
+        out["GT_mae_success"] = ground_truth_mae(success_curves, success_truths)
     if failure_truths is not None:
         out["GT_spearman_failure"] = ground_truth_spearman(failure_curves, failure_truths)
+        out["GT_mae_failure"] = ground_truth_mae(failure_curves, failure_truths)
     return out
 
 
