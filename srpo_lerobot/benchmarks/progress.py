@@ -54,6 +54,7 @@ from srpo_lerobot.training.weighting import state_features, state_keys
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description
+from srpo_lerobot.utils.paths import without_repo_root
 
 logger = logging.getLogger(__name__)
 
@@ -329,7 +330,8 @@ def run_benchmark(cfg: ProgressBenchConfig) -> dict:
         fit_seconds = time.perf_counter() - t0
     report = {
         "benchmark": "progress",
-        "command": " ".join(["python -m srpo_lerobot.scripts.bench progress", *sys.argv[1:]]),
+        # results name paths from the clone's root, whichever clone or machine ran them
+        "command": "srpo-bench progress " + without_repo_root(" ".join(sys.argv[1:])),
         "dataset": {"root": str(reader.root), "episodes": len(episodes), "per_task": counts},
         "world_model": {
             "checkpoint": world_model_path,
