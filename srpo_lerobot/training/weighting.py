@@ -462,14 +462,22 @@ def prefix_trust(
     return trust
 
 
+def success_path_trust(
+    features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The frames' success_path_time in `features` (rows sorted by episode) and its
+    prefix_trust; the successes' own distances are computed only for the off-path cut."""
+    times, distance = success_path_time(
+        features, episode_index, success, awr.prefix_smoothing, awr.prefix_off_path_quantile > 0
+    )
+    return times, prefix_trust(times, distance, episode_index, success, awr)
+
+
 def failure_prefix_trust(
     features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
 ) -> np.ndarray:
     """prefix_trust of the frames' success_path_time in `features` (rows sorted by episode)."""
-    times, distance = success_path_time(
-        features, episode_index, success, awr.prefix_smoothing, awr.prefix_off_path_quantile > 0
-    )
-    return prefix_trust(times, distance, episode_index, success, awr)
+    return success_path_trust(features, episode_index, success, awr)[1]
 
 
 def phase_balance(
@@ -505,10 +513,7 @@ def prefix_weights(
     x = state_features(meta, [STATE_FEATURES[0]])[scored_rows(progress, meta)]
     episodes = progress["episode_index"].to_numpy()
     success = np.isin(episodes, success_episodes(meta))
-    times, distance = success_path_time(
-        x, episodes, success, awr.prefix_smoothing, awr.prefix_off_path_quantile > 0
-    )
-    trust = prefix_trust(times, distance, episodes, success, awr)
+    times, trust = success_path_trust(x, episodes, success, awr)
     keep = trust > 0
     weights = np.zeros(len(progress))
     if contrast:
