@@ -353,8 +353,9 @@ def test_action_noise_explores_reproducibly(checkpoint, tmp_path, monkeypatch):
 
 
 def test_bad_action_noise_is_refused(checkpoint, tmp_path):
-    bad = {"--action_noise": {"action_noise": -0.1},
-           "--action_noise_smoothing": {"action_noise_smoothing": 1.0}}  # fmt: skip
-    for flag, overrides in bad.items():
+    bad = [("--action_noise", {"action_noise": -0.1}),
+           ("--action_noise", {"action_noise": float("nan")}),
+           ("--action_noise_smoothing", {"action_noise_smoothing": 1.0})]  # fmt: skip
+    for flag, overrides in bad:
         with pytest.raises(ValueError, match=flag):
             evaluate(eval_config(checkpoint, tmp_path, **overrides))

@@ -180,3 +180,9 @@ def test_rounds_trained_another_way_keep_their_own_folders():
     assert bench_retrain.arm_folder(scratch, "filtered_bc") == "filtered_bc_scratch"
     explore = config(rollout_noise=0.01)
     assert bench_retrain.arm_folder(explore, "awr_state") == "awr_state_noise0.01"
+
+
+def test_bad_rollout_noise_is_refused_before_any_work():
+    for noise in (-0.01, float("nan")):
+        with pytest.raises(ValueError, match="--rollout_noise must be >= 0"):
+            bench_retrain.validate(bench_retrain.RetrainBenchConfig(rollout_noise=noise))

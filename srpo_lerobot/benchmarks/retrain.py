@@ -180,7 +180,7 @@ def validate(cfg: RetrainBenchConfig) -> None:
     lows = {"rounds": 0, "rollouts_per_round": 1, "eval_episodes": 1, "demos": 1,
             "start_steps": 1, "rollout_noise": 0}  # fmt: skip
     for name, low in lows.items():
-        if getattr(cfg, name) < low:
+        if not getattr(cfg, name) >= low:  # NaN too (--rollout_noise)
             raise ValueError(f"--{name} must be >= {low}, got {getattr(cfg, name)}")
     if not cfg.train_seeds or not cfg.arms:
         raise ValueError("--train_seeds and --arms need at least one value each")

@@ -248,7 +248,7 @@ def validate(cfg: SRPOEvalConfig) -> None:
             raise ValueError(f"--{name} must be >= {low}, got {getattr(cfg, name)}")
     if cfg.episode_length is not None and cfg.episode_length < 1:
         raise ValueError(f"--episode_length must be >= 1 (or omitted), got {cfg.episode_length}")
-    if cfg.action_noise < 0 or not 0 <= cfg.action_noise_smoothing < 1:
+    if not cfg.action_noise >= 0 or not 0 <= cfg.action_noise_smoothing < 1:  # NaN too
         raise ValueError(
             f"--action_noise must be >= 0 and --action_noise_smoothing in [0, 1), got "
             f"{cfg.action_noise} and {cfg.action_noise_smoothing}"
