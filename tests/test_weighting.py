@@ -279,11 +279,26 @@ def test_srpo_weights_file_holds_the_weights_srpo_train_uses(tmp_path):
     assert (filtered["weight"][: LENGTHS[0]] == 1).all() and (
         filtered["weight"][LENGTHS[0] :] == 0
     ).all()
-    assert summarise(filtered, meta)["weight_share_of_failed_episodes"] == 0.0
+    summary = summarise(filtered, meta)
+    assert summary["weight_share_of_failed_episodes"] == 0.0
+    assert summary["weighted_success_steps"] == summary["filtered_bc_success_steps"] == LENGTHS[0]
     rabc = frame_weights("rabc", ctx)["weight"]
     assert np.isfinite(rabc).all() and len(rabc) == sum(LENGTHS)
     path = write_weights(awr, tmp_path / "out" / "weights.parquet")
     assert pd.read_parquet(path).equals(awr)
+
+
+def test_success_pace_counts_a_successful_episode_by_its_weight():
+    from srpo_lerobot.training.weights_file import success_pace
+
+    # successes of 4 and 8 steps and a failure; the fast success's frames weigh 3, the slow's 1
+    episode_index = np.repeat([0, 1, 2], [4, 8, 5])
+    frames = pd.DataFrame({"index": np.arange(17), "episode_index": episode_index,
+                           "weight": np.r_[np.full(4, 3.0), np.ones(8), np.full(5, 9.0)]})  # fmt: skip
+    pace = success_pace(frames, episode_index < 2)
+    assert pace["filtered_bc_success_steps"] == pytest.approx((4 * 4 + 8 * 8) / 12)
+    assert pace["weighted_success_steps"] == pytest.approx((12 * 4 + 8 * 8) / 20)
+    assert success_pace(frames.assign(weight=0.0), episode_index < 2) == {}
 
 
 def test_failure_prefix_keeps_a_failure_until_it_leaves_the_success_path():

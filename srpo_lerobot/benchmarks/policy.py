@@ -38,6 +38,7 @@ from srpo_lerobot.training.weighting import (
     AWRConfig,
     awr_frame_weights,
 )
+from srpo_lerobot.training.weights_file import success_pace
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description, recipe_torch_device
@@ -425,6 +426,9 @@ def main(cfg: PolicyBenchConfig) -> None:
             )
             analysis[task][f"{arm}_weight_after_failure_peak"] = weight_after_failure_peak(
                 frames, truth
+            )
+            analysis[task][f"{arm}_success_pace"] = success_pace(
+                frames, frames["success"].to_numpy(dtype=bool)
             )
         # progress peaks do not depend on the arm: the last arm's frames serve
         analysis[task]["failure_peaks_by_mode"] = failure_peaks_by_mode(frames, truth)

@@ -64,8 +64,25 @@ def frame_weights(
     return frames
 
 
+def success_pace(frames: pd.DataFrame, success: np.ndarray) -> dict:
+    """The mean duration (steps) of the successful episodes, each frame counted by its weight and,
+    as filtered BC counts them, by 1: below filtered BC's, the weighting prefers the faster ways
+    to succeed (an imperfect operator's pauses and slow passes weigh less). `frames` holds every
+    frame of the dataset (frame_weights); `success` per frame."""
+    steps = frames.groupby("episode_index")["index"].transform("size").to_numpy()
+    duration = steps[success].astype(np.float64)
+    weights = frames["weight"].to_numpy()[success]
+    if not len(duration) or not weights.sum() > 0:
+        return {}
+    return {
+        "weighted_success_steps": float((weights * duration).sum() / weights.sum()),
+        "filtered_bc_success_steps": float(duration.mean()),
+    }
+
+
 def summarise(frames: pd.DataFrame, meta: LeRobotDatasetMetadata) -> dict:
-    """Effective sample size and the share of weight on failed episodes (when labelled)."""
+    """Effective sample size, the share of weight on failed episodes and the successes' weighted
+    duration (when labelled)."""
     weights = frames["weight"].to_numpy()
     summary = {
         "frames": len(frames),
@@ -76,6 +93,7 @@ def summarise(frames: pd.DataFrame, meta: LeRobotDatasetMetadata) -> dict:
         ok = dict(zip(meta.episodes["episode_index"], meta.episodes["success"], strict=True))
         failed = ~frames["episode_index"].map(ok).astype(bool).to_numpy()
         summary["weight_share_of_failed_episodes"] = float(weights[failed].sum() / weights.sum())
+        summary.update(success_pace(frames, ~failed))
         if INDICATOR_COLUMN in frames:
             good = frames[INDICATOR_COLUMN].to_numpy() > 0
             summary["good_share_of_failed_frames"] = (
