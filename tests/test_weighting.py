@@ -239,7 +239,7 @@ def test_progress_file_from_another_dataset_is_refused(tmp_path, corrupt):
 def test_unknown_weighting_lists_known_ones():
     with pytest.raises(
         ValueError,
-        match="awr, awr_state, awr_prefix, awr_phase, awr_trajectory, path_bc, bc, filtered_bc, rabc",
+        match="awr_trajectory, path_bc, awr_pace, bc, filtered_bc, rabc",
     ):
         get_weighting("ppo")
 
@@ -454,3 +454,68 @@ def test_awr_prefix_is_awr_state_on_successes_and_failure_prefixes(tmp_path):
     needs_state = r"awr_prefix, awr_phase and path_bc need an `observation\.state`"
     with pytest.raises(ValueError, match=needs_state):
         get_weighting("path_bc").make(context(tmp_path, meta=meta))
+
+
+def pace_dataset() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """States (position along a 1-D path, an episode offset) of three 10-step successes, a 20-step
+    success (shifted off the fast ones' midpoints: no ties) and a failure that reaches 0.3 and
+    holds there; episode index and success per frame."""
+    fast = np.linspace(0, 1, 11)
+    paths = [
+        fast,
+        fast,
+        fast,
+        np.linspace(0, 1, 21) + 0.01,
+        np.r_[np.linspace(0, 0.3, 4), np.full(6, 0.3)],
+    ]
+    offsets = [0.0, 0.001, 0.002, 0.01, 0.01]
+    states = np.concatenate(
+        [np.c_[p, np.full(len(p), o)] for p, o in zip(paths, offsets, strict=True)]
+    )
+    episode_index = np.repeat(np.arange(5), [len(p) for p in paths])
+    return states, episode_index, episode_index < 4
+
+
+def test_pace_advantage_is_the_steps_to_success_saved_minus_the_steps_spent():
+    from srpo_lerobot.training.weighting import pace_advantages, steps_to_success
+
+    states, episode_index, success = pace_dataset()
+    steps = steps_to_success(states, episode_index, success, neighbours=2)
+    np.testing.assert_array_equal(steps[:11], np.arange(10, -1, -1))  # from the other two fast
+    advantage = pace_advantages(steps, episode_index, horizon=4)
+    np.testing.assert_array_equal(advantage[:33], 0.0)  # the fast successes keep the pace
+    slow = advantage[episode_index == 3]
+    np.testing.assert_array_equal(slow[:17], -2.0)  # half the pace: half the 4 steps saved
+    stall = advantage[episode_index == 4]
+    np.testing.assert_array_equal(stall[3:6], -4.0)  # holding: every step spent, none saved
+    with pytest.raises(ValueError, match="at least two successful episodes"):
+        steps_to_success(states, episode_index, episode_index == 0, neighbours=2)
+
+
+def test_awr_pace_weighs_the_successes_pace_and_drops_a_failures_hold(tmp_path):
+    from datasets import Dataset
+
+    states, episode_index, _ = pace_dataset()
+    starts = np.flatnonzero(np.r_[True, np.diff(episode_index) != 0])
+    ends = np.r_[starts[1:], len(episode_index)]
+    meta = SimpleNamespace(
+        root=tmp_path,
+        features={"observation.state": {"shape": [2]}},
+        episodes=Dataset.from_dict(
+            {
+                "episode_index": list(range(5)),
+                "dataset_from_index": [int(s) for s in starts],
+                "dataset_to_index": [int(e) for e in ends],
+                "success": [True, True, True, True, False],
+            }
+        ),
+    )
+    write_state_data(tmp_path, states.astype(np.float32))
+    awr = AWRConfig(prefix_smoothing=1, pace_horizon=4, state_neighbours=2, phase_bins=1)
+    weighting = get_weighting("awr_pace")
+    assert not weighting.reads_progress  # no progress file in tmp_path
+    weights = weighting.make(context(tmp_path, meta=meta, awr=awr))
+    weights = weights.compute_batch_weights({"index": torch.arange(len(states))})[0].numpy()
+    fast, slow = weights[episode_index < 3], weights[episode_index == 3]
+    assert slow[:17].mean() == pytest.approx(fast[:6].mean() * np.exp(-2 / 2.5), rel=1e-5)
+    assert (weights[episode_index == 4][4:] == 0).all()  # the hold is off the path: cut

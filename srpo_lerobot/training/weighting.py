@@ -7,7 +7,9 @@ discounted toward that point), `awr_phase` (awr_prefix with each phase of the su
 trained as much as the successes train it),
 `awr_trajectory`
 (AWR on each episode's SRPO reward, the online stage's reward used offline), `path_bc` (awr_phase's
-kept frames and phase balance without the advantage: the success path alone), `bc` (all frames,
+kept frames and phase balance without the advantage: the success path alone), `awr_pace` (AWR on
+the steps to success each step saves, as the successes show them, on awr_phase's kept frames),
+`bc` (all frames,
 weight 1), `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for
 comparison); `recap` weighs every frame 1 and conditions the policy on a binary advantage
 instead (training.advantage_conditioning).
@@ -17,7 +19,7 @@ Every weighter implements LeRobot's `SampleWeighter` interface, so the trainer t
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +31,7 @@ from lerobot.utils.sample_weighting import SampleWeighter
 from srpo_lerobot.datasets.episodes import read_frame_columns
 from srpo_lerobot.datasets.labels import LABELS_FILENAME, labels_path, read_labels
 from srpo_lerobot.datasets.progress_file import dataset_frames, load_progress
+from srpo_lerobot.utils.stages import KEY_WHEN_SET
 
 
 @dataclass
@@ -69,6 +72,13 @@ class AWRConfig:
     # phases: on the scarce put_apple recording awr_prefix leaves the last two fifths, lowering
     # and release, 21 percent of the weight against filtered BC's 40).
     phase_bins: int = 10
+    # awr_pace: a frame's advantage is the steps to success it saves over `pace_horizon` steps
+    # minus the steps it spends (0 at the successes' pace, -h / 2 at half their pace), its weight
+    # exp(A / pace_beta); steps to success are the median remaining steps of the nearest frames of
+    # the `state_neighbours` nearest successful episodes (own excluded).
+    pace_horizon: int = field(default=10, metadata={KEY_WHEN_SET: True})
+    # 2.5 steps: a frame at half the successes' pace over 10 steps weighs e^-2 of one at their pace
+    pace_beta: float = field(default=2.5, metadata={KEY_WHEN_SET: True})
 
     def __post_init__(self) -> None:
         for name in ("beta", "trajectory_beta"):
@@ -93,6 +103,10 @@ class AWRConfig:
                 f"--awr.prefix_discount_steps must be >= 0 (0: no discount), got "
                 f"{self.prefix_discount_steps}"
             )
+        if not self.pace_beta > 0:
+            raise ValueError(f"--awr.pace_beta must be > 0 steps, got {self.pace_beta}")
+        if self.pace_horizon < 1:
+            raise ValueError(f"--awr.pace_horizon must be >= 1 step, got {self.pace_horizon}")
         if self.phase_bins < 1:
             raise ValueError(f"--awr.phase_bins must be >= 1 phase, got {self.phase_bins}")
         if self.prefix_smoothing < 1:
@@ -526,6 +540,73 @@ def prefix_weights(
     return phase_balance(weights, times, success, phases) if phases else weights
 
 
+def steps_to_success(
+    features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, neighbours: int
+) -> np.ndarray:
+    """Each frame's steps to success as the task's successes show it: the median, over the
+    `neighbours` successful episodes nearest to the frame's state (its own excluded), of the steps
+    left after their nearest frame. Frames sorted by episode; `success` per frame."""
+    starts, ends = episode_bounds(episode_index)
+    success = success.astype(bool)
+    chosen = [(s, e) for s, e in zip(starts, ends, strict=True) if success[s]]
+    if len(chosen) < 2:
+        raise ValueError(
+            f"awr_pace needs at least two successful episodes (a success's steps to success come "
+            f"from the others), got {len(chosen)}"
+        )
+    own = episode_index[starts]
+    k = min(neighbours, len(chosen) - 1)
+    x = torch.as_tensor(features, dtype=torch.float32)
+    squared = x.square().sum(1)
+    remaining = np.concatenate([np.arange(e - s - 1, -1, -1) for s, e in chosen]).astype(float)
+    reference = np.concatenate([np.arange(s, e) for s, e in chosen])
+    first = np.cumsum([0] + [e - s for s, e in chosen])[:-1]
+    frame_episode = np.repeat(own, ends - starts)
+    chosen_episode = own[[int(np.searchsorted(starts, s)) for s, _ in chosen]]
+    steps = np.empty(len(features))
+    chunk = max(1, 2**25 // max(len(reference), 1))
+    for a in range(0, len(features), chunk):
+        b = min(a + chunk, len(features))
+        d = (squared[a:b, None] - 2 * x[a:b] @ x[reference].T + squared[reference][None]).numpy()
+        nearest = np.stack(
+            [f + d[:, f : f + (e - s)].argmin(1) for f, (s, e) in zip(first, chosen, strict=True)],
+            axis=1,
+        )
+        distance = np.take_along_axis(d, nearest, 1)
+        distance[frame_episode[a:b, None] == chosen_episode[None]] = np.inf
+        pick = np.argpartition(distance, k - 1, axis=1)[:, :k]
+        steps[a:b] = np.median(remaining[np.take_along_axis(nearest, pick, 1)], axis=1)
+    return steps
+
+
+def pace_advantages(steps: np.ndarray, episode_index: np.ndarray, horizon: int) -> np.ndarray:
+    """A_t = steps to success saved over the next `horizon` steps (fewer at an episode's end)
+    minus the steps spent: 0 at the successes' pace, negative when slower, pausing or lost."""
+    starts, ends = episode_bounds(episode_index)
+    advantage = np.empty(len(steps))
+    for s, e in zip(starts, ends, strict=True):
+        t = np.arange(e - s)
+        ahead = np.minimum(t + horizon, e - s - 1)
+        advantage[s:e] = steps[s:e] - steps[s:e][ahead] - (ahead - t)
+    return advantage
+
+
+def pace_weights(frames: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata) -> np.ndarray:
+    """awr_pace: exp(A_t / pace_beta) on the pace advantages (steps to success from the robot's
+    state and, when recorded, the objects'), times awr_prefix's trust (a failure weighs 0 after it
+    leaves the successes' path), phase-balanced as awr_phase (`frames`: `index`, `episode_index`)."""
+    require_observation_state(meta, "awr_pace needs")
+    rows = scored_rows(frames, meta)
+    episodes = frames["episode_index"].to_numpy()
+    success = np.isin(episodes, success_episodes(meta))
+    steps = steps_to_success(state_features(meta)[rows], episodes, success, awr.state_neighbours)
+    advantage = pace_advantages(steps, episodes, awr.pace_horizon)
+    weights = awr_weights(advantage, awr.pace_beta, awr.max_weight)
+    x = state_features(meta, [STATE_FEATURES[0]])[rows]
+    times, trust = success_path_trust(x, episodes, success, awr)
+    return phase_balance(weights * trust, times, success, awr.phase_bins)
+
+
 AWR_WEIGHTINGS = ("awr", "awr_state", "awr_prefix", "awr_phase", "awr_trajectory")
 # The weighting srpo-train uses unless told otherwise (docs/benchmarks/policy.md says why).
 DEFAULT_WEIGHTING = "awr_state"
@@ -577,6 +658,14 @@ def make_path_bc(ctx: WeightingContext) -> SampleWeighter:
     return IndexedWeights("path_bc", frames["index"].to_numpy(), weights, ctx.device)
 
 
+def make_awr_pace(ctx: WeightingContext) -> SampleWeighter:
+    index, episode_index = dataset_frames(ctx.meta)
+    order = np.argsort(index)
+    frames = pd.DataFrame({"index": index[order], "episode_index": episode_index[order]})
+    weights = pace_weights(frames, ctx.awr, ctx.meta)
+    return IndexedWeights("awr_pace", frames["index"].to_numpy(), weights, ctx.device)
+
+
 def make_uniform(ctx: WeightingContext) -> SampleWeighter:
     index, _ = dataset_frames(ctx.meta)
     return IndexedWeights("uniform", index, np.ones(len(index)), ctx.device)
@@ -619,6 +708,9 @@ WEIGHTINGS: dict[str, Weighting] = {
     # BC on the success path: the successes and each failure up to where it leaves their path
     # (awr_prefix's cut, discount and pace), phase-balanced as awr_phase, without the advantage
     "path_bc": Weighting(make_path_bc, reads_progress=False),
+    # AWR on the steps to success the successes show from each state (the pace of the fastest
+    # ways to succeed), on awr_phase's kept frames and phase shares; no progress file read
+    "awr_pace": Weighting(make_awr_pace, reads_progress=False),
     "bc": Weighting(make_uniform, reads_progress=False),
     "filtered_bc": Weighting(make_uniform, successes_only=True, reads_progress=False),
     "rabc": Weighting(make_rabc, fixed_per_frame=False),  # weights from each batch's chunks
