@@ -82,13 +82,16 @@ def test_goals_compare_the_default_with_filtered_bc_per_regime():
     assert verdict["operator"]["put_apple"] == {name: True}
     assert verdict["operator"]["select_card"] == {name: False}  # faster, but less sure
     assert "paper_mix" not in verdict
-    # another AWR weighting beside the default is judged by the same goals, under its own name
+    # another weighting beside the default is judged by the same goals, under its own name
     results["scarce"]["put_apple"]["awr_prefix"] = arm(0.7, 0.65, 0.75, 60)
+    results["operator"]["put_apple"]["awr_pace"] = arm(0.8, 0.7, 0.9, 81)
     verdict = regimes.goals(results)
     assert verdict["scarce"]["put_apple"] == {
         f"{default}_above_filtered_bc_disjoint_ci": True,
         "awr_prefix_above_filtered_bc_disjoint_ci": True,
     }
+    pace = "awr_pace_steps_at_most_0.8x_filtered_bc_and_success_not_below"
+    assert verdict["operator"]["put_apple"] == {name: True, pace: False}  # 81 > 0.8 x 100
 
 
 def test_a_later_run_keeps_the_other_regimes_with_their_commands(tmp_path):

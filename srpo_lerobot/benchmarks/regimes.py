@@ -18,7 +18,7 @@ from pathlib import Path
 from lerobot.configs import parser
 
 from srpo_lerobot.scripts.bench import run_cli
-from srpo_lerobot.training.weighting import AWR_WEIGHTINGS, DEFAULT_WEIGHTING
+from srpo_lerobot.training.weighting import DEFAULT_WEIGHTING
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description, recipe_torch_device
@@ -106,18 +106,18 @@ def merge_with_earlier(
 
 
 def goals(results: dict, default: str = DEFAULT_WEIGHTING) -> dict:
-    """The issue's goals per regime and task for the default weighting, and for every other AWR
-    weighting that was run (candidates for the default), each against filtered BC: scarce, above
-    filtered BC with disjoint 95 % intervals; operator, mean steps to success at most 0.8x filtered
-    BC's with success not below filtered BC's lower bound."""
+    """The issue's goals per regime and task for the default weighting, and for every other
+    weighting that was run besides BC and filtered BC (candidates for the default), each against
+    filtered BC: scarce, above filtered BC with disjoint 95 % intervals; operator, mean steps to
+    success at most 0.8x filtered BC's with success not below filtered BC's lower bound."""
     verdict: dict = {}
-    candidates = [default, *(w for w in AWR_WEIGHTINGS if w != default)]
     for regime, tasks in results.items():
         for task, arms in tasks.items():
             if "filtered_bc" not in arms:
                 continue
             fbc = arms["filtered_bc"]
-            for weighting in (w for w in candidates if w in arms):
+            others = sorted(a for a in arms if a not in (default, "bc", "filtered_bc"))
+            for weighting in (w for w in (default, *others) if w in arms):
                 ours = arms[weighting]
                 if regime == "scarce":
                     ok = ours["ci95"][0] > fbc["ci95"][1]
