@@ -615,7 +615,8 @@ DEFAULT_WEIGHTING = "awr_state"
 def awr_frame_weights(
     name: str, progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
 ) -> np.ndarray:
-    """Per-frame weights of the AWR weighting `name` (one of AWR_WEIGHTINGS); `progress` sorted
+    """Per-frame weights of the AWR weighting `name` (one of AWR_WEIGHTINGS, or awr_pace, which
+    reads only `index` and `episode_index`); `progress` sorted
     by `index` and matching `meta`'s dataset."""
     if name == "awr_trajectory":
         return awr_weights(trajectory_advantages(progress), awr.trajectory_beta, awr.max_weight)
@@ -625,6 +626,8 @@ def awr_frame_weights(
         return prefix_weights(progress, awr, meta)
     if name == "awr_phase":
         return prefix_weights(progress, awr, meta, phases=awr.phase_bins)
+    if name == "awr_pace":
+        return pace_weights(progress, awr, meta)
     return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)
 
 
