@@ -269,10 +269,13 @@ def test_nan_loss_stops_and_keeps_last_good_checkpoint(dataset_root, tmp_path, m
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["000003", "000004", "last"]
 
 
-def test_filtered_bc_trains_on_successful_episodes_only(dataset_root, tmp_path, monkeypatch):
+@pytest.mark.parametrize(
+    "flags", [["--weighting=filtered_bc"], ["--weighting=awr", "--successes_only=true"]]
+)
+def test_filtered_bc_trains_on_successful_episodes_only(dataset_root, tmp_path, monkeypatch, flags):
     seen = record_trained_frames(monkeypatch)
     out = tmp_path / "run"
-    args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--weighting=filtered_bc", "--steps=6"]
+    args = [f"--dataset.root={dataset_root}", *TINY_ACT, *flags, "--steps=6"]
     run_train(monkeypatch, *args, f"--output_dir={out}", "--seed=1")
     episodes = torch.cat(seen) // EPISODE_LENGTH
     assert len(episodes) == 6 * 4 and all(SUCCESS[e] for e in episodes.tolist())

@@ -282,6 +282,9 @@ def test_srpo_weights_file_holds_the_weights_srpo_train_uses(tmp_path):
     summary = summarise(filtered, meta)
     assert summary["weight_share_of_failed_episodes"] == 0.0
     assert summary["weighted_success_steps"] == summary["filtered_bc_success_steps"] == LENGTHS[0]
+    awr_on_successes = frame_weights("awr", ctx, successes_only=True)["weight"].to_numpy()
+    np.testing.assert_array_equal(awr_on_successes[LENGTHS[0] :], 0.0)
+    np.testing.assert_allclose(awr_on_successes[: LENGTHS[0]], awr["weight"][: LENGTHS[0]])
     rabc = frame_weights("rabc", ctx)["weight"]
     assert np.isfinite(rabc).all() and len(rabc) == sum(LENGTHS)
     path = write_weights(awr, tmp_path / "out" / "weights.parquet")

@@ -41,6 +41,8 @@ class WeightsConfig:
     dataset: WeightsDatasetConfig = field(default_factory=WeightsDatasetConfig)
     # A registered weighting (srpo-train --weighting): awr, awr_state, awr_prefix, bc, ...
     weighting: str = DEFAULT_WEIGHTING
+    # As srpo-train --successes_only: the weighting's weights on successful episodes only.
+    successes_only: bool = False
     awr: AWRConfig = field(default_factory=AWRConfig)
     rabc: RABCConfig = field(default_factory=RABCConfig)
     recap: RECAPConfig = field(default_factory=RECAPConfig)
@@ -70,7 +72,7 @@ def main() -> None:
             awr=cfg.awr,
             rabc=cfg.rabc,
         )
-        frames = frame_weights(cfg.weighting, ctx, cfg.recap)
+        frames = frame_weights(cfg.weighting, ctx, cfg.recap, cfg.successes_only)
     except (ProgressFileError, ValueError, FileNotFoundError) as error:
         sys.exit(f"srpo-weights: error: {error}")
     path = write_weights(frames, cfg.output)

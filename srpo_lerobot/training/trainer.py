@@ -101,6 +101,10 @@ class SRPOTrainConfig(TrainPipelineConfig):
     # awr_trajectory, path_bc, awr_pace, bc, filtered_bc, rabc, recap (advantage-conditioned,
     # training.advantage_conditioning).
     weighting: str = DEFAULT_WEIGHTING
+    # Train on the successful episodes only, with the weighting's weights on their frames
+    # (filtered_bc is bc with it): separates what a weighting does among successes from what its
+    # failure frames add.
+    successes_only: bool = False
     awr: AWRConfig = field(default_factory=AWRConfig)
     rabc: RABCConfig = field(default_factory=RABCConfig)
     recap: RECAPConfig = field(default_factory=RECAPConfig)
@@ -304,7 +308,7 @@ def _train(cfg: SRPOTrainConfig) -> Path:
 
     meta = LeRobotDatasetMetadata(cfg.dataset.repo_id, root=cfg.dataset.root)
     weighting = get_weighting(cfg.weighting)
-    if weighting.successes_only:
+    if weighting.successes_only or cfg.successes_only:
         wanted = set(cfg.dataset.episodes or meta.episodes["episode_index"])
         cfg.dataset.episodes = sorted(wanted & set(success_episodes(meta)))
     if weighting.reads_progress:

@@ -28,10 +28,14 @@ INDICATOR_COLUMN = "advantage_indicator"
 
 
 def frame_weights(
-    name: str, ctx: WeightingContext, recap: RECAPConfig | None = None
+    name: str,
+    ctx: WeightingContext,
+    recap: RECAPConfig | None = None,
+    successes_only: bool = False,
 ) -> pd.DataFrame:
     """`index, episode_index, frame_index, weight` for every frame of the dataset, as srpo-train
-    would weigh them with `--weighting=name` (0 for the frames a weighting leaves out; rabc's
+    would weigh them with `--weighting=name` (and `--successes_only`: 0 on failed episodes; 0 for
+    the frames a weighting leaves out; rabc's
     batch-normalised weights computed over the whole dataset as one batch); for recap also each
     frame's advantage indicator."""
     weighting = get_weighting(name)
@@ -48,7 +52,7 @@ def frame_weights(
     else:
         batch_weights, _ = weighter.compute_batch_weights({"index": torch.as_tensor(index)})
         weights = batch_weights.detach().cpu().numpy().astype(np.float64)
-    if weighting.successes_only:
+    if weighting.successes_only or successes_only:
         weights = np.where(np.isin(episode_index, success_episodes(ctx.meta)), weights, 0.0)
     frames = pd.DataFrame(
         {
