@@ -239,7 +239,7 @@ def test_progress_file_from_another_dataset_is_refused(tmp_path, corrupt):
 def test_unknown_weighting_lists_known_ones():
     with pytest.raises(
         ValueError,
-        match="awr_trajectory, path_bc, awr_pace, bc, filtered_bc, rabc",
+        match="awr_trajectory, path_bc, awr_pace, awr_phase_pace, bc, filtered_bc, rabc",
     ):
         get_weighting("ppo")
 
@@ -498,6 +498,8 @@ def test_pace_advantage_is_the_steps_to_success_saved_minus_the_steps_spent():
 def test_awr_pace_weighs_the_successes_pace_and_drops_a_failures_hold(tmp_path):
     from datasets import Dataset
 
+    from srpo_lerobot.training.weighting import state_relative_ratio
+
     states, episode_index, _ = pace_dataset()
     starts = np.flatnonzero(np.r_[True, np.diff(episode_index) != 0])
     ends = np.r_[starts[1:], len(episode_index)]
@@ -522,3 +524,18 @@ def test_awr_pace_weighs_the_successes_pace_and_drops_a_failures_hold(tmp_path):
     fast, slow = weights[episode_index < 3], weights[episode_index == 3]
     assert slow[:17].mean() == pytest.approx(fast[:6].mean() * np.exp(-2 / 2.5), rel=1e-5)
     assert (weights[episode_index == 4][4:] == 0).all()  # the hold is off the path: cut
+    # awr_phase_pace: the same kept frames, each also weighing awr_state's ratio on the progress
+    advantage = np.random.default_rng(0).normal(size=len(states))
+    table = pd.DataFrame({"index": np.arange(len(states)), "episode_index": episode_index,
+                          "frame_index": np.concatenate([np.arange(e - s) for s, e in zip(starts, ends, strict=True)]),
+                          "progress": 0.5, "delta": 0.0, "advantage": advantage,
+                          "progress_sparse": 0.5, "progress_dense": 0.5})  # fmt: skip
+    table.to_parquet(tmp_path / "srpo_progress.parquet")
+    both = get_weighting("awr_phase_pace").make(context(tmp_path, meta=meta, awr=awr))
+    both = both.compute_batch_weights({"index": torch.arange(len(states))})[0].numpy()
+    kept = weights > 0
+    assert ((both > 0) == kept).all()
+    ratio = np.minimum(state_relative_ratio(table[kept].reset_index(drop=True), awr, meta), 20)
+    np.testing.assert_allclose(
+        both[kept] / both.sum(), weights[kept] * ratio / (weights[kept] * ratio).sum(), rtol=1e-5
+    )

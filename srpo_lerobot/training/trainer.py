@@ -98,7 +98,7 @@ class SRPOTrainConfig(TrainPipelineConfig):
 
     dataset: LocalDatasetConfig = field(default_factory=LocalDatasetConfig)
     # Sample weighting, one of srpo_lerobot.training.weighting.WEIGHTINGS: awr, awr_state, awr_prefix, awr_phase,
-    # awr_trajectory, path_bc, awr_pace, bc, filtered_bc, rabc, recap (advantage-conditioned,
+    # awr_trajectory, path_bc, awr_pace, awr_phase_pace, bc, filtered_bc, rabc, recap (advantage-conditioned,
     # training.advantage_conditioning).
     weighting: str = DEFAULT_WEIGHTING
     # Train on the successful episodes only, with the weighting's weights on their frames

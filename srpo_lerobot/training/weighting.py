@@ -591,10 +591,15 @@ def pace_advantages(steps: np.ndarray, episode_index: np.ndarray, horizon: int) 
     return advantage
 
 
-def pace_weights(frames: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata) -> np.ndarray:
+def pace_weights(
+    frames: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata, contrast: bool = False
+) -> np.ndarray:
     """awr_pace: exp(A_t / pace_beta) on the pace advantages (steps to success from the robot's
     state and, when recorded, the objects'), times awr_prefix's trust (a failure weighs 0 after it
-    leaves the successes' path), phase-balanced as awr_phase (`frames`: `index`, `episode_index`)."""
+    leaves the successes' path), phase-balanced as awr_phase (`frames`: `index`, `episode_index`).
+    With `contrast` (awr_phase_pace; `frames` the progress file), also times awr_state's clipped
+    ratio among the kept frames: the progress tells a step toward the wrong object from a right
+    one, which a state-space pace cannot when layouts differ."""
     require_observation_state(meta, "awr_pace needs")
     rows = scored_rows(frames, meta)
     episodes = frames["episode_index"].to_numpy()
@@ -604,6 +609,12 @@ def pace_weights(frames: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetad
     weights = awr_weights(advantage, awr.pace_beta, awr.max_weight)
     x = state_features(meta, [STATE_FEATURES[0]])[rows]
     times, trust = success_path_trust(x, episodes, success, awr)
+    if contrast:
+        keep = trust > 0
+        ratio = np.zeros(len(frames))
+        kept = frames[keep].reset_index(drop=True)
+        ratio[keep] = np.minimum(state_relative_ratio(kept, awr, meta), awr.max_weight)
+        weights = weights * ratio
     return phase_balance(weights * trust, times, success, awr.phase_bins)
 
 
@@ -626,8 +637,8 @@ def awr_frame_weights(
         return prefix_weights(progress, awr, meta)
     if name == "awr_phase":
         return prefix_weights(progress, awr, meta, phases=awr.phase_bins)
-    if name == "awr_pace":
-        return pace_weights(progress, awr, meta)
+    if name in ("awr_pace", "awr_phase_pace"):
+        return pace_weights(progress, awr, meta, contrast=name == "awr_phase_pace")
     return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)
 
 
@@ -667,6 +678,10 @@ def make_awr_pace(ctx: WeightingContext) -> SampleWeighter:
     frames = pd.DataFrame({"index": index[order], "episode_index": episode_index[order]})
     weights = pace_weights(frames, ctx.awr, ctx.meta)
     return IndexedWeights("awr_pace", frames["index"].to_numpy(), weights, ctx.device)
+
+
+def make_awr_phase_pace(ctx: WeightingContext) -> SampleWeighter:
+    return make_awr(ctx, "awr_phase_pace")
 
 
 def make_uniform(ctx: WeightingContext) -> SampleWeighter:
@@ -714,6 +729,8 @@ WEIGHTINGS: dict[str, Weighting] = {
     # AWR on the steps to success the successes show from each state (the pace of the fastest
     # ways to succeed), on awr_phase's kept frames and phase shares; no progress file read
     "awr_pace": Weighting(make_awr_pace, reads_progress=False),
+    # awr_pace times awr_state's progress ratio: the pace and the progress's sense of direction
+    "awr_phase_pace": Weighting(make_awr_phase_pace),
     "bc": Weighting(make_uniform, reads_progress=False),
     "filtered_bc": Weighting(make_uniform, successes_only=True, reads_progress=False),
     "rabc": Weighting(make_rabc, fixed_per_frame=False),  # weights from each batch's chunks
