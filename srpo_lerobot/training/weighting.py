@@ -592,7 +592,10 @@ def pace_advantages(steps: np.ndarray, episode_index: np.ndarray, horizon: int) 
 
 
 def pace_weights(
-    frames: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata, contrast: bool = False
+    frames: pd.DataFrame,
+    awr: AWRConfig,
+    meta: LeRobotDatasetMetadata,
+    contrast: bool = False,
 ) -> np.ndarray:
     """awr_pace: exp(A_t / pace_beta) on the pace advantages (steps to success from the robot's
     state and, when recorded, the objects'), times awr_prefix's trust (a failure weighs 0 after it
@@ -619,6 +622,8 @@ def pace_weights(
 
 
 AWR_WEIGHTINGS = ("awr", "awr_state", "awr_prefix", "awr_phase", "awr_trajectory")
+# The pace weightings: name -> whether the weights also take awr_state's progress ratio
+PACE_WEIGHTINGS = {"awr_pace": False, "awr_phase_pace": True}
 # The weighting srpo-train uses unless told otherwise (docs/benchmarks/policy.md says why).
 DEFAULT_WEIGHTING = "awr_state"
 
@@ -637,8 +642,8 @@ def awr_frame_weights(
         return prefix_weights(progress, awr, meta)
     if name == "awr_phase":
         return prefix_weights(progress, awr, meta, phases=awr.phase_bins)
-    if name in ("awr_pace", "awr_phase_pace"):
-        return pace_weights(progress, awr, meta, contrast=name == "awr_phase_pace")
+    if name in PACE_WEIGHTINGS:
+        return pace_weights(progress, awr, meta, contrast=PACE_WEIGHTINGS[name])
     return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)
 
 
