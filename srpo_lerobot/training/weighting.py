@@ -9,7 +9,7 @@ trained as much as the successes train it),
 (AWR on each episode's SRPO reward, the online stage's reward used offline), `path_bc` (awr_phase's
 kept frames and phase balance without the advantage: the success path alone), `awr_pace` (AWR on
 the steps to success each step saves, as the successes show them, on awr_phase's kept frames),
-`bc` (all frames,
+`awr_phase_pace` (awr_pace times awr_state's progress ratio), `bc` (all frames,
 weight 1), `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for
 comparison); `recap` weighs every frame 1 and conditions the policy on a binary advantage
 instead (training.advantage_conditioning).
@@ -300,6 +300,42 @@ def episode_bounds(episode_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return starts, np.r_[starts[1:], len(episode_index)]
 
 
+def nearest_episode_frames(
+    features: np.ndarray,
+    episode_index: np.ndarray,
+    neighbours: int,
+    references: np.ndarray | None = None,
+) -> np.ndarray:
+    """Each frame's nearest frame in each of the `neighbours` episodes nearest to it (an episode's
+    distance: its nearest frame's), its own episode excluded, as rows (frames, k) with
+    k = min(neighbours, episodes - 1); only among the episodes whose frames `references` marks
+    (default: all). Frames sorted by episode (contiguous episodes); needs k >= 1."""
+    starts, ends = episode_bounds(episode_index)
+    if references is not None:
+        kept = np.asarray(references, dtype=bool)[starts]
+        starts, ends = starts[kept], ends[kept]
+    k = min(neighbours, len(starts) - 1)
+    rows = np.concatenate([np.arange(s, e) for s, e in zip(starts, ends, strict=True)])
+    first = np.r_[0, np.cumsum(ends - starts)[:-1]]
+    episodes = episode_index[starts]
+    x = torch.as_tensor(features, dtype=torch.float32)
+    squared = x.square().sum(1)
+    chosen = np.empty((len(features), k), dtype=np.int64)
+    chunk = max(1, 2**25 // len(rows))  # ~128 MB of float32 distances at a time
+    for a in range(0, len(features), chunk):
+        b = min(a + chunk, len(features))
+        d = (squared[a:b, None] - 2 * x[a:b] @ x[rows].T + squared[rows][None]).numpy()
+        nearest_frame = np.stack(
+            [f + d[:, f : f + n].argmin(1) for f, n in zip(first, ends - starts, strict=True)],
+            axis=1,
+        )
+        nearest_distance = np.take_along_axis(d, nearest_frame, 1)
+        nearest_distance[episode_index[a:b, None] == episodes[None]] = np.inf
+        pick = np.argpartition(nearest_distance, k - 1, axis=1)[:, :k]
+        chosen[a:b] = rows[np.take_along_axis(nearest_frame, pick, 1)]
+    return chosen
+
+
 def state_partition(
     weights: np.ndarray, features: np.ndarray, episode_index: np.ndarray, neighbours: int
 ) -> np.ndarray:
@@ -310,27 +346,10 @@ def state_partition(
     crowd out the rest, and a stalled episode's hundred near-identical frames would set their own
     baseline. Frames must be sorted by episode (contiguous episodes)."""
     weights = np.asarray(weights, dtype=np.float64)
-    starts, ends = episode_bounds(episode_index)
-    own = np.repeat(np.arange(len(starts)), ends - starts)
-    k = min(neighbours, len(starts) - 1)
-    if k == 0:
+    if len(episode_bounds(episode_index)[0]) < 2:
         return weights.copy()
-    x = torch.as_tensor(features, dtype=torch.float32)
-    squared = x.square().sum(1)
-    partition = np.empty(len(weights))
-    chunk = max(1, 2**25 // len(weights))  # ~128 MB of float32 distances at a time
-    for a in range(0, len(weights), chunk):
-        b = min(a + chunk, len(weights))
-        d = (squared[a:b, None] - 2 * x[a:b] @ x.T + squared[None]).numpy()
-        nearest_frame = np.stack(
-            [s + d[:, s:e].argmin(1) for s, e in zip(starts, ends, strict=True)], axis=1
-        )
-        nearest_distance = np.take_along_axis(d, nearest_frame, 1)
-        nearest_distance[np.arange(b - a), own[a:b]] = np.inf
-        chosen = np.argpartition(nearest_distance, k - 1, axis=1)[:, :k]
-        frames = np.take_along_axis(nearest_frame, chosen, 1)
-        partition[a:b] = (weights[a:b] + weights[frames].sum(1)) / (k + 1)
-    return partition
+    frames = nearest_episode_frames(features, episode_index, neighbours)
+    return (weights + weights[frames].sum(1)) / (frames.shape[1] + 1)
 
 
 def require_observation_state(meta: LeRobotDatasetMetadata, who: str) -> None:
@@ -548,35 +567,17 @@ def steps_to_success(
     left after their nearest frame. Frames sorted by episode; `success` per frame."""
     starts, ends = episode_bounds(episode_index)
     success = success.astype(bool)
-    chosen = [(s, e) for s, e in zip(starts, ends, strict=True) if success[s]]
-    if len(chosen) < 2:
+    if success[starts].sum() < 2:
         raise ValueError(
             f"awr_pace needs at least two successful episodes (a success's steps to success come "
-            f"from the others), got {len(chosen)}"
+            f"from the others), got {int(success[starts].sum())}"
         )
-    own = episode_index[starts]
-    k = min(neighbours, len(chosen) - 1)
-    x = torch.as_tensor(features, dtype=torch.float32)
-    squared = x.square().sum(1)
-    remaining = np.concatenate([np.arange(e - s - 1, -1, -1) for s, e in chosen]).astype(float)
-    reference = np.concatenate([np.arange(s, e) for s, e in chosen])
-    first = np.cumsum([0] + [e - s for s, e in chosen])[:-1]
-    frame_episode = np.repeat(own, ends - starts)
-    chosen_episode = own[[int(np.searchsorted(starts, s)) for s, _ in chosen]]
-    steps = np.empty(len(features))
-    chunk = max(1, 2**25 // max(len(reference), 1))
-    for a in range(0, len(features), chunk):
-        b = min(a + chunk, len(features))
-        d = (squared[a:b, None] - 2 * x[a:b] @ x[reference].T + squared[reference][None]).numpy()
-        nearest = np.stack(
-            [f + d[:, f : f + (e - s)].argmin(1) for f, (s, e) in zip(first, chosen, strict=True)],
-            axis=1,
-        )
-        distance = np.take_along_axis(d, nearest, 1)
-        distance[frame_episode[a:b, None] == chosen_episode[None]] = np.inf
-        pick = np.argpartition(distance, k - 1, axis=1)[:, :k]
-        steps[a:b] = np.median(remaining[np.take_along_axis(nearest, pick, 1)], axis=1)
-    return steps
+    # steps left after each frame of its episode
+    remaining = np.concatenate(
+        [np.arange(e - s - 1, -1, -1) for s, e in zip(starts, ends, strict=True)]
+    )
+    frames = nearest_episode_frames(features, episode_index, neighbours, references=success)
+    return np.median(remaining[frames].astype(float), axis=1)
 
 
 def pace_advantages(steps: np.ndarray, episode_index: np.ndarray, horizon: int) -> np.ndarray:
@@ -631,9 +632,9 @@ DEFAULT_WEIGHTING = "awr_state"
 def awr_frame_weights(
     name: str, progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
 ) -> np.ndarray:
-    """Per-frame weights of the AWR weighting `name` (one of AWR_WEIGHTINGS, or awr_pace, which
-    reads only `index` and `episode_index`); `progress` sorted
-    by `index` and matching `meta`'s dataset."""
+    """Per-frame weights of the AWR weighting `name` (one of AWR_WEIGHTINGS or PACE_WEIGHTINGS;
+    awr_pace reads only `index` and `episode_index`); `progress` sorted by `index` and matching
+    `meta`'s dataset."""
     if name == "awr_trajectory":
         return awr_weights(trajectory_advantages(progress), awr.trajectory_beta, awr.max_weight)
     if name == "awr_state":
@@ -669,18 +670,22 @@ def make_awr_trajectory(ctx: WeightingContext) -> SampleWeighter:
     return make_awr(ctx, "awr_trajectory")
 
 
-def make_path_bc(ctx: WeightingContext) -> SampleWeighter:
-    index, episode_index = dataset_frames(ctx.meta)
+def frames_by_index(meta: LeRobotDatasetMetadata) -> pd.DataFrame:
+    """Every frame's `index` and `episode_index`, sorted by `index`: what the weightings that read
+    no progress file weigh."""
+    index, episode_index = dataset_frames(meta)
     order = np.argsort(index)
-    frames = pd.DataFrame({"index": index[order], "episode_index": episode_index[order]})
+    return pd.DataFrame({"index": index[order], "episode_index": episode_index[order]})
+
+
+def make_path_bc(ctx: WeightingContext) -> SampleWeighter:
+    frames = frames_by_index(ctx.meta)
     weights = prefix_weights(frames, ctx.awr, ctx.meta, phases=ctx.awr.phase_bins, contrast=False)
     return IndexedWeights("path_bc", frames["index"].to_numpy(), weights, ctx.device)
 
 
 def make_awr_pace(ctx: WeightingContext) -> SampleWeighter:
-    index, episode_index = dataset_frames(ctx.meta)
-    order = np.argsort(index)
-    frames = pd.DataFrame({"index": index[order], "episode_index": episode_index[order]})
+    frames = frames_by_index(ctx.meta)
     weights = pace_weights(frames, ctx.awr, ctx.meta)
     return IndexedWeights("awr_pace", frames["index"].to_numpy(), weights, ctx.device)
 
