@@ -539,3 +539,81 @@ def test_awr_pace_weighs_the_successes_pace_and_drops_a_failures_hold(tmp_path):
     np.testing.assert_allclose(
         both[kept] / both.sum(), weights[kept] * ratio / (weights[kept] * ratio).sum(), rtol=1e-5
     )
+
+
+def test_value_steps_to_success_is_smooth_and_ranks_the_faster_successes_first():
+    from srpo_lerobot.training.weighting import pace_advantages, value_steps_to_success
+
+    # six 10-step and six 20-step successes along one path, and a failure that reaches 0.3 and
+    # holds: the value averages their steps left (~15 (1 - x))
+    paths = [np.linspace(0, 1, 11)] * 6 + [np.linspace(0, 1, 21)] * 6
+    paths.append(np.r_[np.linspace(0, 0.3, 4), np.full(8, 0.3)])
+    states = np.concatenate(paths)[:, None]
+    states = (states - states.mean()) / states.std()
+    episode_index = np.repeat(np.arange(len(paths)), [len(p) for p in paths])
+    success = episode_index < 12
+    awr = AWRConfig(value_folds=3, value_steps=600)
+    steps = value_steps_to_success(states, episode_index, success, awr)
+    again = value_steps_to_success(states, episode_index, success, awr)
+    np.testing.assert_array_equal(steps, again)  # same seed, same value
+    fast = steps[episode_index == 0]
+    assert fast[0] == pytest.approx(15, abs=2.5) and fast[-1] == pytest.approx(0, abs=2.5)
+    assert (np.diff(fast) < 0).all()  # falls along the path, no jumps back
+    advantage = pace_advantages(steps, episode_index, horizon=4)
+    # 15 (1 - x) falls 6 steps over a fast success's 4 (A ~ +2), 3 over a slow one's (A ~ -1)
+    assert np.median(advantage[episode_index < 6]) == pytest.approx(2, abs=1)
+    assert np.median(advantage[(episode_index >= 6) & success]) == pytest.approx(-1, abs=1)
+    assert advantage[episode_index == 12][4:8].max() < -3  # holding: every step spent
+    with pytest.raises(
+        ValueError,
+        match=r"awr_episode_pace needs at least --awr\.value_folds=3 successful episodes",
+    ):
+        value_steps_to_success(states, episode_index, episode_index < 2, awr)
+    with pytest.raises(ValueError, match="value_folds must be >= 2"):
+        AWRConfig(value_folds=1)
+
+
+def test_awr_episode_pace_weighs_each_success_by_the_share_of_expected_steps_it_saves(tmp_path):
+    from datasets import Dataset
+
+    from srpo_lerobot.training.weighting import value_steps_to_success
+
+    # four 10-step and four 20-step successes along one path, then a failure
+    paths = [np.linspace(0, 1, 11)] * 4 + [np.linspace(0, 1, 21)] * 4 + [np.full(6, 0.2)]
+    states = np.concatenate(paths)[:, None]
+    lengths = [len(p) for p in paths]
+    ends = np.cumsum(lengths)
+    starts = ends - lengths
+    episode_index = np.repeat(np.arange(len(paths)), lengths)
+    meta = SimpleNamespace(
+        root=tmp_path,
+        features={"observation.state": {"shape": [1]}},
+        episodes=Dataset.from_dict(
+            {
+                "episode_index": list(range(len(paths))),
+                "dataset_from_index": [int(s) for s in starts],
+                "dataset_to_index": [int(e) for e in ends],
+                "success": [True] * 8 + [False],
+            }
+        ),
+    )
+    write_state_data(tmp_path, states.astype(np.float32))
+    awr = AWRConfig(value_folds=2, value_steps=400, episode_pace_beta=0.2)
+    weighting = get_weighting("awr_episode_pace")
+    assert weighting.successes_only and not weighting.reads_progress  # no progress file here
+    weights = weighting.make(context(tmp_path, meta=meta, awr=awr))
+    weights = weights.compute_batch_weights({"index": torch.arange(len(states))})[0].numpy()
+    standard = (states - states.mean()) / states.std()
+    value = value_steps_to_success(standard, episode_index, episode_index < 8, awr)
+    for e, (s, n) in enumerate(zip(starts, lengths, strict=True)):
+        np.testing.assert_allclose(weights[s : s + n], weights[s])  # one weight per episode
+        if e < 8:
+            expected = value[s]
+            assert weights[s] == pytest.approx(
+                np.exp((expected - (n - 1)) / expected / 0.2), rel=1e-4
+            )
+    assert (
+        weights[episode_index < 4].min()
+        > 3 * weights[(episode_index >= 4) & (episode_index < 8)].max()
+    )
+    assert (weights[episode_index == 8] == 0).all()  # a failure is not a way to succeed

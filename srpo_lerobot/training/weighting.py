@@ -9,7 +9,9 @@ trained as much as the successes train it),
 (AWR on each episode's SRPO reward, the online stage's reward used offline), `path_bc` (awr_phase's
 kept frames and phase balance without the advantage: the success path alone), `awr_pace` (AWR on
 the steps to success each step saves, as the successes show them, on awr_phase's kept frames),
-`awr_phase_pace` (awr_pace times awr_state's progress ratio), `bc` (all frames,
+`awr_phase_pace` (awr_pace times awr_state's progress ratio), `awr_episode_pace` (each success
+weighted by the steps it saves against a steps-to-success value learnt on the successes' states),
+`bc` (all frames,
 weight 1), `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for
 comparison); `recap` weighs every frame 1 and conditions the policy on a binary advantage
 instead (training.advantage_conditioning).
@@ -79,6 +81,17 @@ class AWRConfig:
     pace_horizon: int = field(default=10, metadata={KEY_WHEN_SET: True})
     # 2.5 steps: a frame at half the successes' pace over 10 steps weighs e^-2 of one at their pace
     pace_beta: float = field(default=2.5, metadata={KEY_WHEN_SET: True})
+    # awr_episode_pace: a success's frames weigh exp(A / episode_pace_beta), A = (V(s_0) - T) /
+    # V(s_0), V the steps to success a small MLP regressed on the successes' states (robot +
+    # object state -> steps left) expects from its first frame, T the steps it took; V is
+    # cross-fitted over `value_folds` folds of the successful episodes (a success's own V comes
+    # from the folds that did not see it). 0.2: a success a fifth slower than expected weighs
+    # 1 / e of one on time (chosen from the operator put_apple recording's weighted success
+    # duration and effective sample size, before training).
+    episode_pace_beta: float = field(default=0.2, metadata={KEY_WHEN_SET: True})
+    value_folds: int = field(default=5, metadata={KEY_WHEN_SET: True})
+    value_steps: int = field(default=3000, metadata={KEY_WHEN_SET: True})
+    value_seed: int = field(default=0, metadata={KEY_WHEN_SET: True})
 
     def __post_init__(self) -> None:
         for name in ("beta", "trajectory_beta"):
@@ -103,10 +116,22 @@ class AWRConfig:
                 f"--awr.prefix_discount_steps must be >= 0 (0: no discount), got "
                 f"{self.prefix_discount_steps}"
             )
+        if not self.episode_pace_beta > 0:
+            raise ValueError(
+                f"--awr.episode_pace_beta must be > 0 (a share of the expected steps), got "
+                f"{self.episode_pace_beta}"
+            )
         if not self.pace_beta > 0:
             raise ValueError(f"--awr.pace_beta must be > 0 steps, got {self.pace_beta}")
         if self.pace_horizon < 1:
             raise ValueError(f"--awr.pace_horizon must be >= 1 step, got {self.pace_horizon}")
+        if self.value_folds < 2:
+            raise ValueError(
+                f"--awr.value_folds must be >= 2 (a success's value comes from the other folds), "
+                f"got {self.value_folds}"
+            )
+        if self.value_steps < 1:
+            raise ValueError(f"--awr.value_steps must be >= 1, got {self.value_steps}")
         if self.phase_bins < 1:
             raise ValueError(f"--awr.phase_bins must be >= 1 phase, got {self.phase_bins}")
         if self.prefix_smoothing < 1:
@@ -580,6 +605,107 @@ def steps_to_success(
     return np.median(remaining[frames].astype(float), axis=1)
 
 
+def fit_steps_value(
+    x: np.ndarray, steps: np.ndarray, share: np.ndarray, train_steps: int, seed: int
+) -> Callable[[np.ndarray], np.ndarray]:
+    """A small MLP from standardised state to steps left, fitted by squared error (Adam,
+    minibatches of 512 frames drawn by `share`: each episode counts once, not by its length, or
+    a slow success would outweigh a fast one in the states both pass); returns its prediction
+    function (steps, >= 0)."""
+    generator = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    scale = max(float(steps.max()), 1.0)
+    net = torch.nn.Sequential(
+        torch.nn.Linear(x.shape[1], 256),
+        torch.nn.SiLU(),
+        torch.nn.Linear(256, 256),
+        torch.nn.SiLU(),
+        torch.nn.Linear(256, 1),
+    )
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, train_steps)
+    inputs = torch.as_tensor(x, dtype=torch.float32)
+    targets = torch.as_tensor(steps / scale, dtype=torch.float32)[:, None]
+    draw = torch.as_tensor(share, dtype=torch.float64)
+    for _ in range(train_steps):
+        batch = torch.multinomial(draw, 512, replacement=True, generator=generator)
+        loss = torch.nn.functional.mse_loss(net(inputs[batch]), targets[batch])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        schedule.step()
+
+    def predict(features: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            out = net(torch.as_tensor(features, dtype=torch.float32))[:, 0].numpy()
+        return np.maximum(out.astype(np.float64) * scale, 0.0)
+
+    return predict
+
+
+def value_steps_to_success(
+    features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
+) -> np.ndarray:
+    """Each frame's steps to success from a learnt value: an MLP regressed on the successes'
+    states (steps left after each frame), cross-fitted over `awr.value_folds` folds of the
+    successful episodes; a failure frame's is the folds' mean. Frames sorted by episode."""
+    starts, ends = episode_bounds(episode_index)
+    success = success.astype(bool)
+    wins = np.flatnonzero(success[starts])
+    if len(wins) < awr.value_folds:
+        raise ValueError(
+            f"awr_episode_pace needs at least --awr.value_folds={awr.value_folds} successful episodes "
+            f"(each fold's values come from the others), got {len(wins)}"
+        )
+    remaining = np.concatenate(
+        [np.arange(e - s - 1, -1, -1) for s, e in zip(starts, ends, strict=True)]
+    ).astype(np.float64)
+    share = np.repeat(1.0 / (ends - starts), ends - starts)
+    fold_of_episode = np.full(len(starts), -1)
+    order = np.random.default_rng(awr.value_seed).permutation(wins)
+    fold_of_episode[order] = np.arange(len(order)) % awr.value_folds
+    fold = np.repeat(fold_of_episode, ends - starts)
+    steps = np.zeros(len(features))
+    failed = ~success
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a 256-wide MLP on 512 rows: more threads only contend
+    try:
+        for k in range(awr.value_folds):
+            fit = success & (fold != k)
+            predict = fit_steps_value(
+                features[fit], remaining[fit], share[fit], awr.value_steps, awr.value_seed + k
+            )
+            steps[fold == k] = predict(features[fold == k])
+            if failed.any():
+                steps[failed] += predict(features[failed]) / awr.value_folds
+    finally:
+        torch.set_num_threads(threads)
+    return steps
+
+
+def episode_pace_weights(
+    frames: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
+) -> np.ndarray:
+    """awr_episode_pace: every frame of a successful episode weighs exp(A / episode_pace_beta),
+    A = (V(s_0) - T) / V(s_0) (the steps to success the learnt value expects from its first state
+    minus the steps it took, as a share of the expected: positive for a faster success than its
+    layout's usual, negative for a slow, paused or regrasped one; a share, so one temperature
+    serves short and long tasks); failures weigh 0 (`frames`: `index`, `episode_index`).
+
+    Per frame the same value's increments are as spiky as the nearest successes' (steps left
+    change fast where a phase ends); over a whole episode its errors no longer add up."""
+    require_observation_state(meta, "awr_episode_pace needs")
+    rows = scored_rows(frames, meta)
+    episodes = frames["episode_index"].to_numpy()
+    success = np.isin(episodes, success_episodes(meta))
+    steps = value_steps_to_success(state_features(meta)[rows], episodes, success, awr)
+    starts, ends = episode_bounds(episodes)
+    expected = np.maximum(steps[starts], 1.0)
+    advantage = np.repeat((expected - (ends - starts - 1)) / expected, ends - starts)
+    weights = awr_weights(advantage, awr.episode_pace_beta, awr.max_weight)
+    return np.where(success, weights, 0.0)
+
+
 def pace_advantages(steps: np.ndarray, episode_index: np.ndarray, horizon: int) -> np.ndarray:
     """A_t = steps to success saved over the next `horizon` steps (fewer at an episode's end)
     minus the steps spent: 0 at the successes' pace, negative when slower, pausing or lost."""
@@ -624,7 +750,8 @@ def pace_weights(
 
 AWR_WEIGHTINGS = ("awr", "awr_state", "awr_prefix", "awr_phase", "awr_trajectory")
 # The pace weightings: name -> whether the weights also take awr_state's progress ratio
-PACE_WEIGHTINGS = {"awr_pace": False, "awr_phase_pace": True}
+# (None: awr_episode_pace, one weight per successful episode)
+PACE_WEIGHTINGS = {"awr_pace": False, "awr_phase_pace": True, "awr_episode_pace": None}
 # The weighting srpo-train uses unless told otherwise (docs/benchmarks/policy.md says why).
 DEFAULT_WEIGHTING = "awr_state"
 
@@ -644,6 +771,8 @@ def awr_frame_weights(
     if name == "awr_phase":
         return prefix_weights(progress, awr, meta, phases=awr.phase_bins)
     if name in PACE_WEIGHTINGS:
+        if PACE_WEIGHTINGS[name] is None:
+            return episode_pace_weights(progress, awr, meta)
         return pace_weights(progress, awr, meta, contrast=PACE_WEIGHTINGS[name])
     return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)
 
@@ -684,10 +813,19 @@ def make_path_bc(ctx: WeightingContext) -> SampleWeighter:
     return IndexedWeights("path_bc", frames["index"].to_numpy(), weights, ctx.device)
 
 
-def make_awr_pace(ctx: WeightingContext) -> SampleWeighter:
+def make_frame_pace(ctx: WeightingContext, name: str) -> SampleWeighter:
+    """A pace weighting that reads no progress file (awr_pace, awr_episode_pace)."""
     frames = frames_by_index(ctx.meta)
-    weights = pace_weights(frames, ctx.awr, ctx.meta)
-    return IndexedWeights("awr_pace", frames["index"].to_numpy(), weights, ctx.device)
+    weights = awr_frame_weights(name, frames, ctx.awr, ctx.meta)
+    return IndexedWeights(name, frames["index"].to_numpy(), weights, ctx.device)
+
+
+def make_awr_pace(ctx: WeightingContext) -> SampleWeighter:
+    return make_frame_pace(ctx, "awr_pace")
+
+
+def make_awr_episode_pace(ctx: WeightingContext) -> SampleWeighter:
+    return make_frame_pace(ctx, "awr_episode_pace")
 
 
 def make_awr_phase_pace(ctx: WeightingContext) -> SampleWeighter:
@@ -741,6 +879,9 @@ WEIGHTINGS: dict[str, Weighting] = {
     "awr_pace": Weighting(make_awr_pace, reads_progress=False),
     # awr_pace times awr_state's progress ratio: the pace and the progress's sense of direction
     "awr_phase_pace": Weighting(make_awr_phase_pace),
+    # AWR on each success's pace as a whole: the steps a value learnt on the successes' states
+    # expects from its first frame minus the steps it took (one weight per episode, no spikes)
+    "awr_episode_pace": Weighting(make_awr_episode_pace, successes_only=True, reads_progress=False),
     "bc": Weighting(make_uniform, reads_progress=False),
     "filtered_bc": Weighting(make_uniform, successes_only=True, reads_progress=False),
     "rabc": Weighting(make_rabc, fixed_per_frame=False),  # weights from each batch's chunks
