@@ -617,3 +617,49 @@ def test_awr_episode_pace_weighs_each_success_by_the_share_of_expected_steps_it_
         > 3 * weights[(episode_index >= 4) & (episode_index < 8)].max()
     )
     assert (weights[episode_index == 8] == 0).all()  # a failure is not a way to succeed
+
+
+def test_awr_phase_value_raises_a_grasp_that_holds_and_cuts_one_that_closes_on_nothing(tmp_path):
+    from datasets import Dataset
+
+    from srpo_lerobot.training.weighting import outcome_advantages, success_value
+
+    # six successes and six misses along one path: the gripper (2nd dim) closes at 0.5, on the
+    # object (reads 0.2) or on nothing (1.0); the value learns which grasp keeps success ahead
+    x = np.linspace(0, 1, 11)
+    holding = np.c_[x, np.where(x < 0.5, 0.0, 0.2)]
+    missed = np.c_[x, np.where(x < 0.5, 0.0, 1.0)]
+    states = np.concatenate([holding] * 6 + [missed] * 6)
+    episode_index = np.repeat(np.arange(12), 11)
+    success = episode_index < 6
+    standard = (states - states.mean(0)) / states.std(0)
+    awr = AWRConfig(value_folds=3, value_steps=300, value_horizon=2, phase_bins=1)
+    value = success_value(standard, episode_index, success, awr)
+    assert value[success & (states[:, 1] > 0.1)].min() > 0.8  # holding: success ahead
+    assert value[~success & (states[:, 1] > 0.5)].max() < 0.2  # closed on nothing: none
+    assert value[states[:, 1] == 0].mean() == pytest.approx(0.5, abs=0.15)  # half succeed
+    advantage = outcome_advantages(value, episode_index, success, horizon=2)
+    grasp = np.arange(12) * 11 + 4  # two steps before the gripper closes
+    assert advantage[grasp[:6]].min() > 0.2 and advantage[grasp[6:]].max() < -0.2
+    np.testing.assert_allclose(advantage[10], 1 - value[10])  # past the end: the outcome
+    # the weighting: a miss weighs 0 from where it goes off the successes' path
+    starts = np.arange(12) * 11
+    meta = SimpleNamespace(
+        root=tmp_path,
+        features={"observation.state": {"shape": [2]}},
+        episodes=Dataset.from_dict(
+            {
+                "episode_index": list(range(12)),
+                "dataset_from_index": [int(s) for s in starts],
+                "dataset_to_index": [int(s) + 11 for s in starts],
+                "success": [True] * 6 + [False] * 6,
+            }
+        ),
+    )
+    write_state_data(tmp_path, states.astype(np.float32))
+    weighting = get_weighting("awr_phase_value")
+    assert not weighting.reads_progress  # no progress file in tmp_path
+    weights = weighting.make(context(tmp_path, meta=meta, awr=awr))
+    weights = weights.compute_batch_weights({"index": torch.arange(len(states))})[0].numpy()
+    assert (weights[~success & (states[:, 1] > 0.5)] == 0).all()
+    assert weights[grasp[:6]].min() > weights[grasp[6:]].max()

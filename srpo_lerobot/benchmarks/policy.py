@@ -35,6 +35,7 @@ from srpo_lerobot.scripts.bench import run_module
 from srpo_lerobot.training.weighting import (
     AWR_WEIGHTINGS,
     PACE_WEIGHTINGS,
+    VALUE_WEIGHTINGS,
     WEIGHTINGS,
     AWRConfig,
     awr_frame_weights,
@@ -413,7 +414,8 @@ def main(cfg: PolicyBenchConfig) -> None:
             print(f"{task} {arm}: {r['success_rate']:.1%} {r['ci95']} over {r['n_episodes']}")
         analysis[task] = {"command": command}
         truth = sim_progress(dataset)
-        for arm in (*AWR_WEIGHTINGS, *(a for a in cfg.arms if a in PACE_WEIGHTINGS)):
+        analysed_when_run = {*PACE_WEIGHTINGS, *VALUE_WEIGHTINGS}
+        for arm in (*AWR_WEIGHTINGS, *(a for a in cfg.arms if a in analysed_when_run)):
             frames = frames_with_weights(dataset, arm, awr_config_of(cfg.train_args))
             analysis[task][f"{arm}_weights_by_expert_mode"] = weights_by_mode(frames)
             analysis[task][f"{arm}_weight_share_of_failed_episodes"] = float(

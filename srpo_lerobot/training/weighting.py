@@ -11,6 +11,7 @@ kept frames and phase balance without the advantage: the success path alone), `a
 the steps to success each step saves, as the successes show them, on awr_phase's kept frames),
 `awr_phase_pace` (awr_pace times awr_state's progress ratio), `awr_episode_pace` (each success
 weighted by the steps it saves against a steps-to-success value learnt on the successes' states),
+`awr_phase_value` (awr_phase on the chance of success a value learnt from the outcomes gives),
 `bc` (all frames,
 weight 1), `filtered_bc` (successful episodes only, weight 1) and `rabc` (LeRobot's RA-BC, for
 comparison); `recap` weighs every frame 1 and conditions the policy on a binary advantage
@@ -89,6 +90,11 @@ class AWRConfig:
     # 1 / e of one on time (chosen from the operator put_apple recording's weighted success
     # duration and effective sample size, before training).
     episode_pace_beta: float = field(default=0.2, metadata={KEY_WHEN_SET: True})
+    # awr_phase_value: awr_phase's trust and phase shares with exp(A / value_beta), A_t how much
+    # the next `value_horizon` steps raise the chance of success that a small MLP classifier of
+    # the episodes' outcomes (cross-fitted as above) gives each state.
+    value_beta: float = field(default=0.1, metadata={KEY_WHEN_SET: True})
+    value_horizon: int = field(default=10, metadata={KEY_WHEN_SET: True})
     value_folds: int = field(default=5, metadata={KEY_WHEN_SET: True})
     value_steps: int = field(default=3000, metadata={KEY_WHEN_SET: True})
     value_seed: int = field(default=0, metadata={KEY_WHEN_SET: True})
@@ -130,6 +136,10 @@ class AWRConfig:
                 f"--awr.value_folds must be >= 2 (a success's value comes from the other folds), "
                 f"got {self.value_folds}"
             )
+        if not self.value_beta > 0:
+            raise ValueError(f"--awr.value_beta must be > 0, got {self.value_beta}")
+        if self.value_horizon < 1:
+            raise ValueError(f"--awr.value_horizon must be >= 1 step, got {self.value_horizon}")
         if self.value_steps < 1:
             raise ValueError(f"--awr.value_steps must be >= 1, got {self.value_steps}")
         if self.phase_bins < 1:
@@ -605,16 +615,21 @@ def steps_to_success(
     return np.median(remaining[frames].astype(float), axis=1)
 
 
-def fit_steps_value(
-    x: np.ndarray, steps: np.ndarray, share: np.ndarray, train_steps: int, seed: int
+def fit_state_mlp(
+    x: np.ndarray,
+    targets: np.ndarray,
+    share: np.ndarray,
+    train_steps: int,
+    seed: int,
+    logistic: bool = False,
 ) -> Callable[[np.ndarray], np.ndarray]:
-    """A small MLP from standardised state to steps left, fitted by squared error (Adam,
-    minibatches of 512 frames drawn by `share`: each episode counts once, not by its length, or
-    a slow success would outweigh a fast one in the states both pass); returns its prediction
-    function (steps, >= 0)."""
+    """A small MLP from standardised state to a per-frame target, fitted by squared error (steps
+    left, >= 0) or, `logistic`, cross-entropy (a probability), with Adam on minibatches of 512
+    frames drawn by `share` (each episode counting once, not by its length, or a slow success
+    would outweigh a fast one in the states both pass); returns its prediction function."""
     generator = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
-    scale = max(float(steps.max()), 1.0)
+    scale = 1.0 if logistic else max(float(targets.max()), 1.0)
     net = torch.nn.Sequential(
         torch.nn.Linear(x.shape[1], 256),
         torch.nn.SiLU(),
@@ -625,11 +640,16 @@ def fit_steps_value(
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, train_steps)
     inputs = torch.as_tensor(x, dtype=torch.float32)
-    targets = torch.as_tensor(steps / scale, dtype=torch.float32)[:, None]
+    y = torch.as_tensor(targets / scale, dtype=torch.float32)[:, None]
+    loss_of = (
+        torch.nn.functional.binary_cross_entropy_with_logits
+        if logistic
+        else torch.nn.functional.mse_loss
+    )
     draw = torch.as_tensor(share, dtype=torch.float64)
     for _ in range(train_steps):
         batch = torch.multinomial(draw, 512, replacement=True, generator=generator)
-        loss = torch.nn.functional.mse_loss(net(inputs[batch]), targets[batch])
+        loss = loss_of(net(inputs[batch]), y[batch])
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -637,10 +657,53 @@ def fit_steps_value(
 
     def predict(features: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            out = net(torch.as_tensor(features, dtype=torch.float32))[:, 0].numpy()
-        return np.maximum(out.astype(np.float64) * scale, 0.0)
+            out = net(torch.as_tensor(features, dtype=torch.float32))[:, 0]
+        if logistic:
+            return torch.sigmoid(out).numpy().astype(np.float64)
+        return np.maximum(out.numpy().astype(np.float64) * scale, 0.0)
 
     return predict
+
+
+def cross_fitted(
+    features: np.ndarray,
+    episode_index: np.ndarray,
+    fitted: np.ndarray,
+    targets: np.ndarray,
+    awr: AWRConfig,
+    logistic: bool = False,
+) -> np.ndarray:
+    """fit_state_mlp's predictions of `targets` from the `fitted` episodes' frames, cross-fitted
+    over `awr.value_folds` folds of those episodes (an episode's values come from the models that
+    did not see it); the other episodes' frames get the folds' mean. Frames sorted by episode."""
+    starts, ends = episode_bounds(episode_index)
+    fitted = fitted.astype(bool)
+    share = np.repeat(1.0 / (ends - starts), ends - starts)
+    fold_of_episode = np.full(len(starts), -1)
+    order = np.random.default_rng(awr.value_seed).permutation(np.flatnonzero(fitted[starts]))
+    fold_of_episode[order] = np.arange(len(order)) % awr.value_folds
+    fold = np.repeat(fold_of_episode, ends - starts)
+    values = np.zeros(len(features))
+    others = ~fitted
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a 256-wide MLP on 512 rows: more threads only contend
+    try:
+        for k in range(awr.value_folds):
+            fit = fitted & (fold != k)
+            predict = fit_state_mlp(
+                features[fit],
+                targets[fit],
+                share[fit],
+                awr.value_steps,
+                awr.value_seed + k,
+                logistic,
+            )
+            values[fold == k] = predict(features[fold == k])
+            if others.any():
+                values[others] += predict(features[others]) / awr.value_folds
+    finally:
+        torch.set_num_threads(threads)
+    return values
 
 
 def value_steps_to_success(
@@ -651,36 +714,70 @@ def value_steps_to_success(
     successful episodes; a failure frame's is the folds' mean. Frames sorted by episode."""
     starts, ends = episode_bounds(episode_index)
     success = success.astype(bool)
-    wins = np.flatnonzero(success[starts])
-    if len(wins) < awr.value_folds:
+    if success[starts].sum() < awr.value_folds:
         raise ValueError(
-            f"awr_episode_pace needs at least --awr.value_folds={awr.value_folds} successful episodes "
-            f"(each fold's values come from the others), got {len(wins)}"
+            f"awr_episode_pace needs at least --awr.value_folds={awr.value_folds} successful "
+            f"episodes (each fold's values come from the others), got {int(success[starts].sum())}"
         )
     remaining = np.concatenate(
         [np.arange(e - s - 1, -1, -1) for s, e in zip(starts, ends, strict=True)]
     ).astype(np.float64)
-    share = np.repeat(1.0 / (ends - starts), ends - starts)
-    fold_of_episode = np.full(len(starts), -1)
-    order = np.random.default_rng(awr.value_seed).permutation(wins)
-    fold_of_episode[order] = np.arange(len(order)) % awr.value_folds
-    fold = np.repeat(fold_of_episode, ends - starts)
-    steps = np.zeros(len(features))
-    failed = ~success
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # a 256-wide MLP on 512 rows: more threads only contend
-    try:
-        for k in range(awr.value_folds):
-            fit = success & (fold != k)
-            predict = fit_steps_value(
-                features[fit], remaining[fit], share[fit], awr.value_steps, awr.value_seed + k
-            )
-            steps[fold == k] = predict(features[fold == k])
-            if failed.any():
-                steps[failed] += predict(features[failed]) / awr.value_folds
-    finally:
-        torch.set_num_threads(threads)
-    return steps
+    return cross_fitted(features, episode_index, success, remaining, awr)
+
+
+def success_value(
+    features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
+) -> np.ndarray:
+    """Each frame's chance of success from its state: an MLP classifier of the episode's outcome
+    on every episode's states, cross-fitted over `awr.value_folds` folds of the episodes. Frames
+    sorted by episode; `success` per frame."""
+    starts, _ = episode_bounds(episode_index)
+    success = success.astype(bool)
+    if not success[starts].any() or len(starts) < awr.value_folds:
+        raise ValueError(
+            f"awr_phase_value needs a successful episode and at least --awr.value_folds="
+            f"{awr.value_folds} episodes, got {int(success[starts].sum())} of {len(starts)}"
+        )
+    everyone = np.ones(len(features), dtype=bool)
+    return cross_fitted(
+        features, episode_index, everyone, success.astype(np.float64), awr, logistic=True
+    )
+
+
+def outcome_advantages(
+    value: np.ndarray, episode_index: np.ndarray, success: np.ndarray, horizon: int
+) -> np.ndarray:
+    """A_t = V(s_t+h) - V(s_t) on the success value, past an episode's end its outcome (1 or 0):
+    how much the next `horizon` steps raised the chance of success. A failure's step that ends
+    its chances (a grasp closing on nothing) falls, a near miss's good grasp still rises."""
+    starts, ends = episode_bounds(episode_index)
+    advantage = np.empty(len(value))
+    for s, e in zip(starts, ends, strict=True):
+        ahead = np.r_[value[s:e], np.full(horizon, float(success[s]))][horizon:]
+        advantage[s:e] = ahead - value[s:e]
+    return advantage
+
+
+def success_value_weights(
+    frames: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
+) -> np.ndarray:
+    """awr_phase_value: awr_phase with the advantage from the learnt success value instead of the
+    progress: exp(A_t / value_beta) (outcome_advantages over `value_horizon` steps), times
+    awr_prefix's trust (a failure weighs 0 after it leaves the successes' path), phase-balanced
+    (`frames`: `index`, `episode_index`).
+
+    Per-step progress cannot see a mistake whose cost comes later (where a grasp aims); a value
+    learnt from the episodes' outcomes can, once the grasp has closed."""
+    require_observation_state(meta, "awr_phase_value needs")
+    rows = scored_rows(frames, meta)
+    episodes = frames["episode_index"].to_numpy()
+    success = np.isin(episodes, success_episodes(meta))
+    value = success_value(state_features(meta)[rows], episodes, success, awr)
+    advantage = outcome_advantages(value, episodes, success, awr.value_horizon)
+    weights = awr_weights(advantage, awr.value_beta, awr.max_weight)
+    x = state_features(meta, [STATE_FEATURES[0]])[rows]
+    times, trust = success_path_trust(x, episodes, success, awr)
+    return phase_balance(weights * trust, times, success, awr.phase_bins)
 
 
 def episode_pace_weights(
@@ -750,8 +847,14 @@ def pace_weights(
 
 AWR_WEIGHTINGS = ("awr", "awr_state", "awr_prefix", "awr_phase", "awr_trajectory")
 # The pace weightings: name -> whether the weights also take awr_state's progress ratio
-# (None: awr_episode_pace, one weight per successful episode)
-PACE_WEIGHTINGS = {"awr_pace": False, "awr_phase_pace": True, "awr_episode_pace": None}
+PACE_WEIGHTINGS = {"awr_pace": False, "awr_phase_pace": True}
+# The weightings on a value learnt from the episodes' states (no progress file): name -> weights
+VALUE_WEIGHTINGS: dict[
+    str, Callable[[pd.DataFrame, AWRConfig, LeRobotDatasetMetadata], np.ndarray]
+] = {
+    "awr_episode_pace": episode_pace_weights,
+    "awr_phase_value": success_value_weights,
+}
 # The weighting srpo-train uses unless told otherwise (docs/benchmarks/policy.md says why).
 DEFAULT_WEIGHTING = "awr_state"
 
@@ -759,8 +862,8 @@ DEFAULT_WEIGHTING = "awr_state"
 def awr_frame_weights(
     name: str, progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
 ) -> np.ndarray:
-    """Per-frame weights of the AWR weighting `name` (one of AWR_WEIGHTINGS or PACE_WEIGHTINGS;
-    awr_pace reads only `index` and `episode_index`); `progress` sorted by `index` and matching
+    """Per-frame weights of the AWR weighting `name` (one of AWR_WEIGHTINGS, PACE_WEIGHTINGS or
+    VALUE_WEIGHTINGS; awr_pace and the value weightings read only `index` and `episode_index`); `progress` sorted by `index` and matching
     `meta`'s dataset."""
     if name == "awr_trajectory":
         return awr_weights(trajectory_advantages(progress), awr.trajectory_beta, awr.max_weight)
@@ -771,9 +874,9 @@ def awr_frame_weights(
     if name == "awr_phase":
         return prefix_weights(progress, awr, meta, phases=awr.phase_bins)
     if name in PACE_WEIGHTINGS:
-        if PACE_WEIGHTINGS[name] is None:
-            return episode_pace_weights(progress, awr, meta)
         return pace_weights(progress, awr, meta, contrast=PACE_WEIGHTINGS[name])
+    if name in VALUE_WEIGHTINGS:
+        return VALUE_WEIGHTINGS[name](progress, awr, meta)
     return awr_weights(step_advantages(progress), awr.beta, awr.max_weight)
 
 
@@ -813,19 +916,23 @@ def make_path_bc(ctx: WeightingContext) -> SampleWeighter:
     return IndexedWeights("path_bc", frames["index"].to_numpy(), weights, ctx.device)
 
 
-def make_frame_pace(ctx: WeightingContext, name: str) -> SampleWeighter:
-    """A pace weighting that reads no progress file (awr_pace, awr_episode_pace)."""
+def make_frame_only(ctx: WeightingContext, name: str) -> SampleWeighter:
+    """A weighting that reads no progress file (awr_pace and the VALUE_WEIGHTINGS)."""
     frames = frames_by_index(ctx.meta)
     weights = awr_frame_weights(name, frames, ctx.awr, ctx.meta)
     return IndexedWeights(name, frames["index"].to_numpy(), weights, ctx.device)
 
 
 def make_awr_pace(ctx: WeightingContext) -> SampleWeighter:
-    return make_frame_pace(ctx, "awr_pace")
+    return make_frame_only(ctx, "awr_pace")
 
 
 def make_awr_episode_pace(ctx: WeightingContext) -> SampleWeighter:
-    return make_frame_pace(ctx, "awr_episode_pace")
+    return make_frame_only(ctx, "awr_episode_pace")
+
+
+def make_awr_phase_value(ctx: WeightingContext) -> SampleWeighter:
+    return make_frame_only(ctx, "awr_phase_value")
 
 
 def make_awr_phase_pace(ctx: WeightingContext) -> SampleWeighter:
@@ -882,6 +989,9 @@ WEIGHTINGS: dict[str, Weighting] = {
     # AWR on each success's pace as a whole: the steps a value learnt on the successes' states
     # expects from its first frame minus the steps it took (one weight per episode, no spikes)
     "awr_episode_pace": Weighting(make_awr_episode_pace, successes_only=True, reads_progress=False),
+    # awr_phase with the advantage from a value learnt from the episodes' outcomes (the chance
+    # of success the next steps add) instead of the progress
+    "awr_phase_value": Weighting(make_awr_phase_value, reads_progress=False),
     "bc": Weighting(make_uniform, reads_progress=False),
     "filtered_bc": Weighting(make_uniform, successes_only=True, reads_progress=False),
     "rabc": Weighting(make_rabc, fixed_per_frame=False),  # weights from each batch's chunks
