@@ -863,8 +863,8 @@ def awr_frame_weights(
     name: str, progress: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata
 ) -> np.ndarray:
     """Per-frame weights of the AWR weighting `name` (one of AWR_WEIGHTINGS, PACE_WEIGHTINGS or
-    VALUE_WEIGHTINGS; awr_pace and the value weightings read only `index` and `episode_index`); `progress` sorted by `index` and matching
-    `meta`'s dataset."""
+    VALUE_WEIGHTINGS; awr_pace and the value weightings read only `index` and `episode_index`);
+    `progress` sorted by `index` and matching `meta`'s dataset."""
     if name == "awr_trajectory":
         return awr_weights(trajectory_advantages(progress), awr.trajectory_beta, awr.max_weight)
     if name == "awr_state":
