@@ -239,7 +239,7 @@ def test_progress_file_from_another_dataset_is_refused(tmp_path, corrupt):
 def test_unknown_weighting_lists_known_ones():
     with pytest.raises(
         ValueError,
-        match="awr_trajectory, path_bc, awr_pace, awr_phase_pace, bc, filtered_bc, rabc",
+        match="path_bc, awr_pace, awr_phase_pace, awr_episode_pace, awr_phase_value, bc, filtered_bc, rabc",
     ):
         get_weighting("ppo")
 
