@@ -152,6 +152,26 @@ def write_state_data(root: Path, states: np.ndarray) -> None:
     table.iloc[::-1].to_parquet(folder / "file-000.parquet")
 
 
+def state_meta(root: Path, lengths, success, state_dim: int) -> SimpleNamespace:
+    """Metadata of a dataset whose consecutive episodes have these `lengths` and outcomes, with an
+    `observation.state` of `state_dim` dimensions (write its frames with write_state_data)."""
+    from datasets import Dataset
+
+    ends = np.cumsum(lengths)
+    return SimpleNamespace(
+        root=root,
+        features={"observation.state": {"shape": [state_dim]}},
+        episodes=Dataset.from_dict(
+            {
+                "episode_index": list(range(len(lengths))),
+                "dataset_from_index": [int(e - n) for e, n in zip(ends, lengths, strict=True)],
+                "dataset_to_index": [int(e) for e in ends],
+                "success": [bool(x) for x in success],
+            }
+        ),
+    )
+
+
 def test_awr_state_divides_awr_weights_by_the_state_partition(tmp_path):
     advantage = np.linspace(-2, 2, sum(LENGTHS))
     progress_table(advantage).to_parquet(tmp_path / "srpo_progress.parquet")
@@ -379,26 +399,13 @@ def test_failure_prefix_weighs_a_crawl_by_its_pace_along_the_success_path():
 
 
 def test_awr_prefix_is_awr_state_on_successes_and_failure_prefixes(tmp_path):
-    from datasets import Dataset
 
     from srpo_lerobot.training.weighting import state_relative_ratio
 
     lengths = (6, 8, 6)
     states = np.r_[np.linspace(0, 1, 6), np.r_[np.linspace(0, 0.4, 3), np.full(5, 0.4)],
                    np.linspace(0, 1, 6)][:, None].astype(np.float32)  # fmt: skip
-    ends = np.cumsum(lengths)
-    meta = SimpleNamespace(
-        root=tmp_path,
-        features={"observation.state": {"shape": [1]}},
-        episodes=Dataset.from_dict(
-            {
-                "episode_index": [0, 1, 2],
-                "dataset_from_index": [0, *[int(e) for e in ends[:-1]]],
-                "dataset_to_index": [int(e) for e in ends],
-                "success": [True, False, True],
-            }
-        ),
-    )
+    meta = state_meta(tmp_path, lengths, [True, False, True], state_dim=1)
     advantage = np.random.default_rng(1).normal(size=sum(lengths))
     table = pd.DataFrame(
         {
@@ -496,25 +503,13 @@ def test_pace_advantage_is_the_steps_to_success_saved_minus_the_steps_spent():
 
 
 def test_awr_pace_weighs_the_successes_pace_and_drops_a_failures_hold(tmp_path):
-    from datasets import Dataset
 
     from srpo_lerobot.training.weighting import state_relative_ratio
 
-    states, episode_index, _ = pace_dataset()
+    states, episode_index, success = pace_dataset()
     starts = np.flatnonzero(np.r_[True, np.diff(episode_index) != 0])
     ends = np.r_[starts[1:], len(episode_index)]
-    meta = SimpleNamespace(
-        root=tmp_path,
-        features={"observation.state": {"shape": [2]}},
-        episodes=Dataset.from_dict(
-            {
-                "episode_index": list(range(5)),
-                "dataset_from_index": [int(s) for s in starts],
-                "dataset_to_index": [int(e) for e in ends],
-                "success": [True, True, True, True, False],
-            }
-        ),
-    )
+    meta = state_meta(tmp_path, ends - starts, success[starts], state_dim=2)
     write_state_data(tmp_path, states.astype(np.float32))
     awr = AWRConfig(prefix_smoothing=1, pace_horizon=4, state_neighbours=2, phase_bins=1)
     weighting = get_weighting("awr_pace")
@@ -574,7 +569,6 @@ def test_value_steps_to_success_is_smooth_and_ranks_the_faster_successes_first()
 
 
 def test_awr_episode_pace_weighs_each_success_by_the_share_of_expected_steps_it_saves(tmp_path):
-    from datasets import Dataset
 
     from srpo_lerobot.training.weighting import value_steps_to_success
 
@@ -585,18 +579,7 @@ def test_awr_episode_pace_weighs_each_success_by_the_share_of_expected_steps_it_
     ends = np.cumsum(lengths)
     starts = ends - lengths
     episode_index = np.repeat(np.arange(len(paths)), lengths)
-    meta = SimpleNamespace(
-        root=tmp_path,
-        features={"observation.state": {"shape": [1]}},
-        episodes=Dataset.from_dict(
-            {
-                "episode_index": list(range(len(paths))),
-                "dataset_from_index": [int(s) for s in starts],
-                "dataset_to_index": [int(e) for e in ends],
-                "success": [True] * 8 + [False],
-            }
-        ),
-    )
+    meta = state_meta(tmp_path, lengths, [True] * 8 + [False], state_dim=1)
     write_state_data(tmp_path, states.astype(np.float32))
     awr = AWRConfig(value_folds=2, value_steps=400, episode_pace_beta=0.2)
     weighting = get_weighting("awr_episode_pace")
@@ -620,7 +603,6 @@ def test_awr_episode_pace_weighs_each_success_by_the_share_of_expected_steps_it_
 
 
 def test_awr_phase_value_raises_a_grasp_that_holds_and_cuts_one_that_closes_on_nothing(tmp_path):
-    from datasets import Dataset
 
     from srpo_lerobot.training.weighting import outcome_advantages, success_value
 
@@ -643,19 +625,7 @@ def test_awr_phase_value_raises_a_grasp_that_holds_and_cuts_one_that_closes_on_n
     assert advantage[grasp[:6]].min() > 0.2 and advantage[grasp[6:]].max() < -0.2
     np.testing.assert_allclose(advantage[10], 1 - value[10])  # past the end: the outcome
     # the weighting: a miss weighs 0 from where it goes off the successes' path
-    starts = np.arange(12) * 11
-    meta = SimpleNamespace(
-        root=tmp_path,
-        features={"observation.state": {"shape": [2]}},
-        episodes=Dataset.from_dict(
-            {
-                "episode_index": list(range(12)),
-                "dataset_from_index": [int(s) for s in starts],
-                "dataset_to_index": [int(s) + 11 for s in starts],
-                "success": [True] * 6 + [False] * 6,
-            }
-        ),
-    )
+    meta = state_meta(tmp_path, [11] * 12, [True] * 6 + [False] * 6, state_dim=2)
     write_state_data(tmp_path, states.astype(np.float32))
     weighting = get_weighting("awr_phase_value")
     assert not weighting.reads_progress  # no progress file in tmp_path

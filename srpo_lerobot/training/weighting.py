@@ -100,13 +100,12 @@ class AWRConfig:
     value_seed: int = field(default=0, metadata={KEY_WHEN_SET: True})
 
     def __post_init__(self) -> None:
-        for name in ("beta", "trajectory_beta"):
+        for name, hint in POSITIVE_AWR_FIELDS.items():
             if not getattr(self, name) > 0:
-                raise ValueError(
-                    f"--awr.{name} must be > 0 (an AWR temperature), got {getattr(self, name)}"
-                )
-        if not self.max_weight > 0:
-            raise ValueError(f"--awr.max_weight must be > 0 (weight clip), got {self.max_weight}")
+                raise ValueError(f"--awr.{name} must be > 0{hint}, got {getattr(self, name)}")
+        for name, (low, hint) in AT_LEAST_AWR_FIELDS.items():
+            if getattr(self, name) < low:
+                raise ValueError(f"--awr.{name} must be >= {low}{hint}, got {getattr(self, name)}")
         if not 0 <= self.prefix_tolerance < 1:
             raise ValueError(
                 f"--awr.prefix_tolerance must be in [0, 1) (a share of a success's duration), "
@@ -117,42 +116,28 @@ class AWRConfig:
                 f"--awr.prefix_off_path_quantile must be in [0, 1] (0: no off-path cut), got "
                 f"{self.prefix_off_path_quantile}"
             )
-        if self.prefix_discount_steps < 0:
-            raise ValueError(
-                f"--awr.prefix_discount_steps must be >= 0 (0: no discount), got "
-                f"{self.prefix_discount_steps}"
-            )
-        if not self.episode_pace_beta > 0:
-            raise ValueError(
-                f"--awr.episode_pace_beta must be > 0 (a share of the expected steps), got "
-                f"{self.episode_pace_beta}"
-            )
-        if not self.pace_beta > 0:
-            raise ValueError(f"--awr.pace_beta must be > 0 steps, got {self.pace_beta}")
-        if self.pace_horizon < 1:
-            raise ValueError(f"--awr.pace_horizon must be >= 1 step, got {self.pace_horizon}")
-        if self.value_folds < 2:
-            raise ValueError(
-                f"--awr.value_folds must be >= 2 (a success's value comes from the other folds), "
-                f"got {self.value_folds}"
-            )
-        if not self.value_beta > 0:
-            raise ValueError(f"--awr.value_beta must be > 0, got {self.value_beta}")
-        if self.value_horizon < 1:
-            raise ValueError(f"--awr.value_horizon must be >= 1 step, got {self.value_horizon}")
-        if self.value_steps < 1:
-            raise ValueError(f"--awr.value_steps must be >= 1, got {self.value_steps}")
-        if self.phase_bins < 1:
-            raise ValueError(f"--awr.phase_bins must be >= 1 phase, got {self.phase_bins}")
-        if self.prefix_smoothing < 1:
-            raise ValueError(
-                f"--awr.prefix_smoothing must be >= 1 frame, got {self.prefix_smoothing}"
-            )
-        if self.state_neighbours < 1:
-            raise ValueError(
-                f"--awr.state_neighbours must be >= 1 (episodes that estimate Z(s)), got "
-                f"{self.state_neighbours}"
-            )
+
+
+# AWRConfig's bounds: field -> what its error adds after "must be > 0"
+POSITIVE_AWR_FIELDS = {
+    "beta": " (an AWR temperature)",
+    "trajectory_beta": " (an AWR temperature)",
+    "max_weight": " (weight clip)",
+    "episode_pace_beta": " (a share of the expected steps)",
+    "pace_beta": " steps",
+    "value_beta": "",
+}
+# field -> (its least value, what its error adds after "must be >= least")
+AT_LEAST_AWR_FIELDS = {
+    "prefix_discount_steps": (0, " (0: no discount)"),
+    "pace_horizon": (1, " step"),
+    "value_folds": (2, " (a success's value comes from the other folds)"),
+    "value_horizon": (1, " step"),
+    "value_steps": (1, ""),
+    "phase_bins": (1, " phase"),
+    "prefix_smoothing": (1, " frame"),
+    "state_neighbours": (1, " (episodes that estimate Z(s))"),
+}
 
 
 @dataclass
@@ -541,6 +526,20 @@ def success_path_trust(
     return times, prefix_trust(times, distance, episode_index, success, awr)
 
 
+def robot_success_path(
+    meta: LeRobotDatasetMetadata,
+    rows: np.ndarray,
+    episode_index: np.ndarray,
+    success: np.ndarray,
+    awr: AWRConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """success_path_trust in the robot's own observation.state of the dataset's `rows`: what any
+    robot records (on the scarce recording it places a failure's cut closer to the sim's truth
+    than with the object poses added)."""
+    x = state_features(meta, [STATE_FEATURES[0]])[rows]
+    return success_path_trust(x, episode_index, success, awr)
+
+
 def failure_prefix_trust(
     features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, awr: AWRConfig
 ) -> np.ndarray:
@@ -576,12 +575,9 @@ def prefix_weights(
     (path_bc), every kept frame weighs its trust alone (`progress` then needs only `index` and
     `episode_index`)."""
     require_observation_state(meta, "awr_prefix, awr_phase and path_bc need")
-    # the robot's own state only: what any robot records (measured on the scarce recording, it
-    # places a failure's cut closer to the sim's truth than with the object poses added)
-    x = state_features(meta, [STATE_FEATURES[0]])[scored_rows(progress, meta)]
     episodes = progress["episode_index"].to_numpy()
     success = np.isin(episodes, success_episodes(meta))
-    times, trust = success_path_trust(x, episodes, success, awr)
+    times, trust = robot_success_path(meta, scored_rows(progress, meta), episodes, success, awr)
     keep = trust > 0
     weights = np.zeros(len(progress))
     if contrast:
@@ -594,25 +590,27 @@ def prefix_weights(
     return phase_balance(weights, times, success, phases) if phases else weights
 
 
+def steps_left(episode_index: np.ndarray) -> np.ndarray:
+    """Each frame's steps left in its episode (frames sorted by episode)."""
+    starts, ends = episode_bounds(episode_index)
+    return np.concatenate([np.arange(e - s - 1, -1, -1) for s, e in zip(starts, ends, strict=True)])
+
+
 def steps_to_success(
     features: np.ndarray, episode_index: np.ndarray, success: np.ndarray, neighbours: int
 ) -> np.ndarray:
     """Each frame's steps to success as the task's successes show it: the median, over the
     `neighbours` successful episodes nearest to the frame's state (its own excluded), of the steps
     left after their nearest frame. Frames sorted by episode; `success` per frame."""
-    starts, ends = episode_bounds(episode_index)
+    starts, _ = episode_bounds(episode_index)
     success = success.astype(bool)
     if success[starts].sum() < 2:
         raise ValueError(
             f"awr_pace needs at least two successful episodes (a success's steps to success come "
             f"from the others), got {int(success[starts].sum())}"
         )
-    # steps left after each frame of its episode
-    remaining = np.concatenate(
-        [np.arange(e - s - 1, -1, -1) for s, e in zip(starts, ends, strict=True)]
-    )
     frames = nearest_episode_frames(features, episode_index, neighbours, references=success)
-    return np.median(remaining[frames].astype(float), axis=1)
+    return np.median(steps_left(episode_index)[frames].astype(float), axis=1)
 
 
 def fit_state_mlp(
@@ -712,16 +710,14 @@ def value_steps_to_success(
     """Each frame's steps to success from a learnt value: an MLP regressed on the successes'
     states (steps left after each frame), cross-fitted over `awr.value_folds` folds of the
     successful episodes; a failure frame's is the folds' mean. Frames sorted by episode."""
-    starts, ends = episode_bounds(episode_index)
+    starts, _ = episode_bounds(episode_index)
     success = success.astype(bool)
     if success[starts].sum() < awr.value_folds:
         raise ValueError(
             f"awr_episode_pace needs at least --awr.value_folds={awr.value_folds} successful "
             f"episodes (each fold's values come from the others), got {int(success[starts].sum())}"
         )
-    remaining = np.concatenate(
-        [np.arange(e - s - 1, -1, -1) for s, e in zip(starts, ends, strict=True)]
-    ).astype(np.float64)
+    remaining = steps_left(episode_index).astype(np.float64)
     return cross_fitted(features, episode_index, success, remaining, awr)
 
 
@@ -775,8 +771,7 @@ def success_value_weights(
     value = success_value(state_features(meta)[rows], episodes, success, awr)
     advantage = outcome_advantages(value, episodes, success, awr.value_horizon)
     weights = awr_weights(advantage, awr.value_beta, awr.max_weight)
-    x = state_features(meta, [STATE_FEATURES[0]])[rows]
-    times, trust = success_path_trust(x, episodes, success, awr)
+    times, trust = robot_success_path(meta, rows, episodes, success, awr)
     return phase_balance(weights * trust, times, success, awr.phase_bins)
 
 
@@ -816,10 +811,7 @@ def pace_advantages(steps: np.ndarray, episode_index: np.ndarray, horizon: int) 
 
 
 def pace_weights(
-    frames: pd.DataFrame,
-    awr: AWRConfig,
-    meta: LeRobotDatasetMetadata,
-    contrast: bool = False,
+    frames: pd.DataFrame, awr: AWRConfig, meta: LeRobotDatasetMetadata, contrast: bool = False
 ) -> np.ndarray:
     """awr_pace: exp(A_t / pace_beta) on the pace advantages (steps to success from the robot's
     state and, when recorded, the objects'), times awr_prefix's trust (a failure weighs 0 after it
@@ -834,8 +826,7 @@ def pace_weights(
     steps = steps_to_success(state_features(meta)[rows], episodes, success, awr.state_neighbours)
     advantage = pace_advantages(steps, episodes, awr.pace_horizon)
     weights = awr_weights(advantage, awr.pace_beta, awr.max_weight)
-    x = state_features(meta, [STATE_FEATURES[0]])[rows]
-    times, trust = success_path_trust(x, episodes, success, awr)
+    times, trust = robot_success_path(meta, rows, episodes, success, awr)
     if contrast:
         keep = trust > 0
         ratio = np.zeros(len(frames))
