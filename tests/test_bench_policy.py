@@ -133,6 +133,12 @@ def test_failure_weight_by_sim_progress_compares_advancing_with_other_failure_fr
     assert out["mean_weight_advancing"] == 2.0
     assert out["mean_weight_other"] == pytest.approx(7 / 5)
     assert out["ratio"] == pytest.approx(2.0 / 1.4)
+    # a weighting that gives failures no weight (filtered BC, awr_episode_pace): no ratio, and
+    # nothing JSON cannot hold
+    frames["weight"] = frames["weight"].where(frames["success"], 0.0)
+    out = bench_policy.failure_weight_by_sim_progress(frames, truth, horizon=1)
+    assert out["ratio"] is None and out["mean_weight_other"] == 0.0
+    assert "NaN" not in json.dumps(out)
 
 
 def test_awr_config_of_reads_the_benchmarks_awr_train_flags():

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from srpo_lerobot.pipelines.demo import DemoConfig, plan
+from srpo_lerobot.training.weighting import DEFAULT_WEIGHTING
 
 
 def test_plan_runs_every_command_of_the_pipeline_with_the_seed(tmp_path: Path) -> None:
@@ -26,7 +27,11 @@ def test_plan_runs_every_command_of_the_pipeline_with_the_seed(tmp_path: Path) -
     ]
     assert all("--seed=7" in s.command for s in stages)
     weightings = [a for s in stages for a in s.command if a.startswith("--weighting=")]
-    assert weightings == ["--weighting=awr_state", "--weighting=filtered_bc", "--weighting=bc"]
+    assert weightings == [
+        f"--weighting={DEFAULT_WEIGHTING}",
+        "--weighting=filtered_bc",
+        "--weighting=bc",
+    ]
     for stage in stages:
         assert all(name in {s.name for s in stages} for name in stage.upstream)
 

@@ -110,6 +110,7 @@ def first_run(tmp_path_factory) -> tuple[Path, Path, Path]:
             train_script,
             f"--dataset.root={base}",
             "--dataset.episodes=[0]",  # a subset: later rounds keep it and add the new episodes
+            "--weighting=awr_state",  # reads the progress: the rounds re-score (no success yet)
             *TINY_ACT,
             f"--steps={STEPS}",
             f"--output_dir={work / 'train'}",

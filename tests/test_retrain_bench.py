@@ -15,7 +15,7 @@ from srpo_lerobot.benchmarks import retrain as bench_retrain
 from srpo_lerobot.eval.statistics import wilson_interval
 from srpo_lerobot.training.weighting import DEFAULT_WEIGHTING
 
-ARMS = [DEFAULT_WEIGHTING, "filtered_bc"]
+ARMS = ["awr_state", "filtered_bc"]  # a progress arm (scores every round) and one that does not
 TINY = [
     "--tasks=[put_apple]",
     "--train_seeds=[0]",
@@ -80,7 +80,7 @@ def test_retrain_bench_schema_reuse_and_rounds_without_success(tmp_path, monkeyp
             assert row["train_step"] == 3  # a fresh run of --round_steps each round
             config = json.loads((Path(row["checkpoint"]) / "train_config.json").read_text())
             assert config["policy"]["pretrained_path"] == history[row["round"] - 1]["checkpoint"]
-            # filtered BC trains on the buffer's successes (the demos), the default on all of it
+            # filtered BC trains on the buffer's successes (the demos), awr_state on all of it
             expected = [0, 1] if arm == "filtered_bc" else None
             assert config["dataset"]["episodes"] == expected
         assert ("score" in history[1]["seconds"]) is (arm != "filtered_bc")  # reads no progress

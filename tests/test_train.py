@@ -295,7 +295,8 @@ def test_bad_progress_file_says_to_run_srpo_score(
     root = tmp_path / "copy"
     shutil.copytree(dataset_root, root)
     setup(root)
-    args = [f"--dataset.root={root}", *TINY_ACT, "--steps=1", f"--output_dir={tmp_path / 'o'}"]
+    args = [f"--dataset.root={root}", *TINY_ACT, "--weighting=awr_state", "--steps=1"]
+    args.append(f"--output_dir={tmp_path / 'o'}")
     assert message in train_error(monkeypatch, *args)
 
 

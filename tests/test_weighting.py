@@ -581,7 +581,9 @@ def test_awr_episode_pace_weighs_each_success_by_the_share_of_expected_steps_it_
     episode_index = np.repeat(np.arange(len(paths)), lengths)
     meta = state_meta(tmp_path, lengths, [True] * 8 + [False], state_dim=1)
     write_state_data(tmp_path, states.astype(np.float32))
-    awr = AWRConfig(value_folds=2, value_steps=400, episode_pace_beta=0.2)
+    awr = AWRConfig(
+        value_folds=2, value_steps=400, episode_pace_beta=0.2, episode_pace_min_episodes=0
+    )
     weighting = get_weighting("awr_episode_pace")
     assert weighting.successes_only and not weighting.reads_progress  # no progress file here
     weights = weighting.make(context(tmp_path, meta=meta, awr=awr))
@@ -600,6 +602,25 @@ def test_awr_episode_pace_weighs_each_success_by_the_share_of_expected_steps_it_
         > 3 * weights[(episode_index >= 4) & (episode_index < 8)].max()
     )
     assert (weights[episode_index == 8] == 0).all()  # a failure is not a way to succeed
+
+
+def test_awr_episode_pace_raises_its_temperature_until_enough_successes_count():
+
+    from srpo_lerobot.training.weighting import effective_sample_size, episode_pace_temperature
+
+    # 40 successes whose advantages spread widely (a value fitted on few of them): at 0.2 a
+    # handful carry the weight; the floor raises the temperature until 30 count, no further
+    advantage = np.random.default_rng(0).normal(0.0, 0.5, 40)
+    count = lambda beta: effective_sample_size(np.exp(advantage / beta))  # noqa: E731
+    assert count(0.2) < 15
+    beta = episode_pace_temperature(advantage, AWRConfig(max_weight=1e9))
+    assert beta > 0.2 and count(beta) == pytest.approx(30, abs=0.01)
+    assert episode_pace_temperature(advantage, AWRConfig(episode_pace_min_episodes=0)) == 0.2
+    # many successes that already spread their weight: the temperature stays
+    assert episode_pace_temperature(advantage / 100, AWRConfig()) == 0.2
+    # fewer successes than the floor: every one counts (the weights all but equal)
+    few = episode_pace_temperature(advantage[:10], AWRConfig(max_weight=1e9))
+    assert count(few) > 39.9 and effective_sample_size(np.exp(advantage[:10] / few)) > 9.99
 
 
 def test_awr_phase_value_raises_a_grasp_that_holds_and_cuts_one_that_closes_on_nothing(tmp_path):

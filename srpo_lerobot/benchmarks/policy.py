@@ -257,11 +257,13 @@ def failure_weight_by_sim_progress(
     return {
         "advancing_frames": len(moving),
         "other_frames": len(still),
-        "mean_weight_advancing": float(moving.mean()) if len(moving) else float("nan"),
-        "mean_weight_other": float(still.mean()) if len(still) else float("nan"),
+        "mean_weight_advancing": float(moving.mean()) if len(moving) else None,
+        "mean_weight_other": float(still.mean()) if len(still) else None,
+        # None where undefined (no such frames, or a weighting that gives failures no weight):
+        # JSON has no NaN
         "ratio": float(moving.mean() / still.mean())
-        if len(moving) and len(still)
-        else float("nan"),
+        if len(moving) and len(still) and still.mean() > 0
+        else None,
     }
 
 

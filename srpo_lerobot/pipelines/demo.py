@@ -17,6 +17,7 @@ from pathlib import Path
 from srpo_lerobot.datasets.episodes import DatasetConfig, EpisodeReader
 from srpo_lerobot.datasets.progress_file import PROGRESS_FILENAME, load_progress
 from srpo_lerobot.rewards.srpo.metrics import metrics_by_task
+from srpo_lerobot.training.weighting import DEFAULT_WEIGHTING
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.paths import DATASET_RECIPES, POLICY_RECIPES
 from srpo_lerobot.utils.stages import Stage, StageRunner
@@ -31,10 +32,10 @@ class DemoConfig:
     dataset_recipe: Path = DATASET_RECIPES / "demo.yaml"
     policy_recipe: Path = POLICY_RECIPES / "act_state_demo.yaml"
     task: str = "put_apple"
-    # Weightings trained and compared, in report order: the project's default (per-step SRPO
-    # advantages with each state's partition Z(s)) against the two baselines it must beat,
-    # filtered BC (successes only) and plain BC.
-    arms: list[str] = field(default_factory=lambda: ["awr_state", "filtered_bc", "bc"])
+    # Weightings trained and compared, in report order: the project's default
+    # (training.weighting.DEFAULT_WEIGHTING) against the two baselines it must beat, filtered BC
+    # (successes only) and plain BC.
+    arms: list[str] = field(default_factory=lambda: [DEFAULT_WEIGHTING, "filtered_bc", "bc"])
     eval_episodes: int = 50
     # Stages run at once when their inputs are ready (the three trainings, then the evaluations),
     # each with one torch thread: a state-only ACT step is too small to keep two cores busy, so

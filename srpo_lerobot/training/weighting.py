@@ -21,6 +21,7 @@ Every weighter implements LeRobot's `SampleWeighter` interface, so the trainer t
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,8 @@ from srpo_lerobot.datasets.episodes import read_frame_columns
 from srpo_lerobot.datasets.labels import LABELS_FILENAME, labels_path, read_labels
 from srpo_lerobot.datasets.progress_file import dataset_frames, load_progress
 from srpo_lerobot.utils.stages import KEY_WHEN_SET
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -90,6 +93,13 @@ class AWRConfig:
     # 1 / e of one on time (chosen from the operator put_apple recording's weighted success
     # duration and effective sample size, before training).
     episode_pace_beta: float = field(default=0.2, metadata={KEY_WHEN_SET: True})
+    # awr_episode_pace: where those weights leave fewer than this many effective successful
+    # episodes (Kish's count over the episodes' weights; all of them when there are fewer), the
+    # temperature is raised until they do. With few successes the learnt V is noisy and its errors
+    # alone concentrate the weight (scarce put_apple: 12.7 of 42 successes at 0.2, operator: 65 of
+    # 137); 30: this recipe's put_apple needs some 30 layouts (clean demonstrations 20 / 25 / 30 ->
+    # 20 / 35 / 58 percent, docs/benchmarks/retrain.md). 0: off.
+    episode_pace_min_episodes: int = field(default=30, metadata={KEY_WHEN_SET: True})
     # awr_phase_value: awr_phase's trust and phase shares with exp(A / value_beta), A_t how much
     # the next `value_horizon` steps raise the chance of success that a small MLP classifier of
     # the episodes' outcomes (cross-fitted as above) gives each state.
@@ -132,6 +142,7 @@ AT_LEAST_AWR_FIELDS = {
     "prefix_discount_steps": (0, " (0: no discount)"),
     "pace_horizon": (1, " step"),
     "value_folds": (2, " (a success's value comes from the other folds)"),
+    "episode_pace_min_episodes": (0, " (0: no floor)"),
     "value_horizon": (1, " step"),
     "value_steps": (1, ""),
     "phase_bins": (1, " phase"),
@@ -790,12 +801,47 @@ def episode_pace_weights(
     rows = scored_rows(frames, meta)
     episodes = frames["episode_index"].to_numpy()
     success = np.isin(episodes, success_episodes(meta))
+    count = len(np.unique(episodes[success]))
+    if count <= awr.episode_pace_min_episodes:
+        logger.info(
+            "awr_episode_pace: %d successful episodes, no more than --awr.episode_pace_min_episodes"
+            "=%d: every one counts alike, as in filtered BC (no value fitted)",
+            count, awr.episode_pace_min_episodes,
+        )  # fmt: skip
+        return success.astype(np.float64)
     steps = value_steps_to_success(state_features(meta)[rows], episodes, success, awr)
     starts, ends = episode_bounds(episodes)
     expected = np.maximum(steps[starts], 1.0)
-    advantage = np.repeat((expected - (ends - starts - 1)) / expected, ends - starts)
-    weights = awr_weights(advantage, awr.episode_pace_beta, awr.max_weight)
+    advantage = (expected - (ends - starts - 1)) / expected
+    won = success[starts]
+    beta = episode_pace_temperature(advantage[won], awr)
+    weights = np.repeat(awr_weights(advantage, beta, awr.max_weight), ends - starts)
     return np.where(success, weights, 0.0)
+
+
+def episode_pace_temperature(advantage: np.ndarray, awr: AWRConfig) -> float:
+    """awr.episode_pace_beta, raised (bisection on its log) until the successes' weights
+    exp(A / beta) leave min(awr.episode_pace_min_episodes, their number) effective episodes:
+    few successes must not collapse onto the handful a noisy value happens to favour."""
+
+    def effective(beta: float) -> float:
+        return effective_sample_size(awr_weights(advantage, beta, awr.max_weight))
+
+    target = min(awr.episode_pace_min_episodes, len(advantage))
+    low = awr.episode_pace_beta
+    if not len(advantage) or effective(low) >= target:
+        return low
+    high = low * 1e6  # weights within 1e-5 of one another: every success alike
+    if effective(high) >= target:
+        for _ in range(60):
+            middle = float(np.sqrt(low * high))
+            low, high = (middle, high) if effective(middle) < target else (low, middle)
+    logger.info(
+        "awr_episode_pace: %.1f effective successful episodes at --awr.episode_pace_beta=%g, "
+        "fewer than %d (--awr.episode_pace_min_episodes); temperature raised to %.3g",
+        effective(awr.episode_pace_beta), awr.episode_pace_beta, target, high,
+    )  # fmt: skip
+    return high
 
 
 def pace_advantages(steps: np.ndarray, episode_index: np.ndarray, horizon: int) -> np.ndarray:
@@ -846,8 +892,10 @@ VALUE_WEIGHTINGS: dict[
     "awr_episode_pace": episode_pace_weights,
     "awr_phase_value": success_value_weights,
 }
-# The weighting srpo-train uses unless told otherwise (docs/benchmarks/policy.md says why).
-DEFAULT_WEIGHTING = "awr_state"
+# The weighting srpo-train uses unless told otherwise: awr_episode_pace beats awr_state with
+# imperfect operators and scarce successes and ties it on the paper's mix
+# (docs/benchmarks/regimes.md, "Which weighting to use, and the default").
+DEFAULT_WEIGHTING = "awr_episode_pace"
 
 
 def awr_frame_weights(
