@@ -310,7 +310,13 @@ def test_awr_warns_on_no_success_and_on_a_horizon_unlike_the_chunk(
     summary = {"counts": {"successes": 0}, "advantage": {"horizon": 2}}
     (root / "srpo_progress.json").write_text(json.dumps(summary))
     args = [f"--dataset.root={root}", *TINY_ACT, "--steps=1", f"--output_dir={tmp_path / 'o'}"]
+    # the default (awr_episode_pace) learns from successes alone: it refuses, naming the fixes
     monkeypatch.setattr(sys, "argv", ["srpo-train", *args, "--seed=0"])
+    with pytest.raises(SystemExit):
+        train_script.main()
+    err = capfd.readouterr().err
+    assert "no successful episode" in err and "srpo-label" in err and "--weighting=bc" in err
+    monkeypatch.setattr(sys, "argv", ["srpo-train", *args, "--weighting=awr", "--seed=0"])
     train_script.main()
     err = capfd.readouterr().err
     assert "no successful episode" in err and "trains as plain BC" in err

@@ -196,7 +196,11 @@ def success_episodes(meta: LeRobotDatasetMetadata, labels: Path | None = None) -
             if ok
         ]
     if not episodes:
-        raise ValueError(f"The dataset at {meta.root} has no successful episode for filtered_bc.")
+        raise ValueError(
+            f"The dataset at {meta.root} has no successful episode, and this weighting learns from "
+            f"successes (filtered_bc and the default awr_episode_pace train on them alone); mark "
+            f"the successes with srpo-label, or train on every episode with --weighting=bc or awr."
+        )
     return episodes
 
 
