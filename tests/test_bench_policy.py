@@ -17,7 +17,7 @@ def _run(
     work: Path,
     output: Path,
     *score_flags: str,
-    arms: str = "[awr,awr_trajectory,bc]",
+    arms: str = "[awr,bc]",
 ) -> dict:
     score_args = ["--encoder.type=world_model", "--encoder.steps=20", "--encoder.batch_pairs=8"]
     argv = [
@@ -42,14 +42,14 @@ def test_policy_bench_writes_the_schema_and_reuses_finished_work(tmp_path, monke
     work, output = tmp_path / "work", tmp_path / "results" / "policy.json"
     results = _run(monkeypatch, work, output)
     arms = results["put_apple"]
-    assert set(arms) == {"awr", "awr_trajectory", "bc"}
+    assert set(arms) == {"awr", "bc"}
     for arm in arms.values():
         assert arm["n_episodes"] == 2 and arm["seeds"] == [0]
         successes = round(arm["success_rate"] * arm["n_episodes"])
         assert arm["ci95"] == pytest.approx(list(wilson_interval(successes, 2)))
         assert arm["wall_time_s"] > 0
         assert sum(arm["final_stages"].values()) == 2
-    for awr in ("awr", "awr_trajectory"):
+    for awr in ("awr",):
         shares = results["_meta"]["analysis"]["put_apple"][f"{awr}_weights_by_expert_mode"]
         assert sum(m["weight_share"] for m in shares.values()) == pytest.approx(1.0)
         assert sum(m["frame_share"] for m in shares.values()) == pytest.approx(1.0)
@@ -63,20 +63,23 @@ def test_policy_bench_writes_the_schema_and_reuses_finished_work(tmp_path, monke
     assert all(f"| put_apple | {arm} |" in table for arm in arms)
 
     checkpoint = work / "put_apple" / "awr_seed0" / "train" / "checkpoints" / "last"
-    trained_at = checkpoint.stat().st_mtime_ns
+    bc_checkpoint = work / "put_apple" / "bc_seed0" / "train" / "checkpoints" / "last"
+    trained_at, bc_trained_at = checkpoint.stat().st_mtime_ns, bc_checkpoint.stat().st_mtime_ns
     again = _run(monkeypatch, work, output)
     assert checkpoint.stat().st_mtime_ns == trained_at, "a finished arm is not retrained"
     assert again["put_apple"] == results["put_apple"]
 
-    # other scoring flags re-score the recording (reused) and retrain the arms asked for; an
-    # output file holding other arms of the old progress file would mix the two: refused
+    # other scoring flags re-score the recording (reused) and retrain the arms that read the
+    # progress (bc does not: kept); an output file holding other arms of the old progress file
+    # would mix the two: refused
     recorded_at = (work / "put_apple" / "dataset" / "meta" / "info.json").stat().st_mtime_ns
     rescored = _run(monkeypatch, work, tmp_path / "other.json", "--advantage.time_bins=10")
     assert (work / "put_apple" / "dataset" / "meta" / "info.json").stat().st_mtime_ns == recorded_at
     assert checkpoint.stat().st_mtime_ns != trained_at, "trained again on the new progress file"
-    assert set(rescored["put_apple"]) == {"awr", "awr_trajectory", "bc"}
+    assert bc_checkpoint.stat().st_mtime_ns == bc_trained_at, "bc reads no progress"
+    assert set(rescored["put_apple"]) == {"awr", "bc"}
     with pytest.raises(ValueError, match="another progress file"):
-        _run(monkeypatch, work, output, "--advantage.time_bins=10", arms="[awr]")
+        _run(monkeypatch, work, output, "--advantage.time_bins=10", arms="[bc]")
 
 
 def test_unknown_arm_is_refused(tmp_path, monkeypatch):
@@ -110,6 +113,14 @@ def test_a_rerun_arm_replaces_only_itself_and_only_on_the_same_recording(tmp_pat
     assert analysis["put_apple"] == {"dataset_fingerprint": "aa", "record_s": 1.0, "score_s": 2.0}
     with pytest.raises(ValueError, match="another recording"):
         bench_policy.merge_with_earlier(output, new, {"put_apple": {"dataset_fingerprint": "bb"}})
+    # another progress file: the kept bc arm reads none and stays; a kept awr arm would be refused
+    earlier["_meta"]["analysis"]["put_apple"]["score_args"] = ["--advantage.horizon=10"]
+    output.write_text(json.dumps(earlier))
+    rescored = {"put_apple": {"score_args": ["--advantage.horizon=20"]}}
+    results, _ = bench_policy.merge_with_earlier(output, new, rescored)
+    assert results["put_apple"]["bc"]["command"] == "first"
+    with pytest.raises(ValueError, match="another progress file"):
+        bench_policy.merge_with_earlier(output, {"put_apple": {"bc": {}}}, rescored)
 
 
 def test_failure_weight_by_sim_progress_compares_advancing_with_other_failure_frames():

@@ -136,7 +136,9 @@ def train_and_eval(
             *cfg.train_args,
         ],
         checkpoint,
-        upstream=["score"],
+        # an arm that reads no progress (bc, filtered_bc, the pace weightings) keeps its training
+        # when only the scoring changes
+        upstream=["score" if WEIGHTINGS[arm].reads_progress else "record"],
         resume_argv=["--resume=true"],
         partial=run / "train" / "checkpoints" / "last",
         clear=run / "train",
@@ -370,10 +372,17 @@ def merge_with_earlier(output: Path, results: dict, analysis: dict) -> tuple[dic
     earlier_analysis = meta.get("analysis", {})
     for task in results:
         kept_arms = set(earlier.get(task, {})) - set(results[task])
-        for key, what in (("dataset_fingerprint", "recording"), ("score_args", "progress file")):
+        # arms that read no progress stay valid under another progress file of the recording
+        kept_on_progress = {
+            a for a in kept_arms if a not in WEIGHTINGS or WEIGHTINGS[a].reads_progress
+        }
+        for key, what, kept in (
+            ("dataset_fingerprint", "recording", kept_arms),
+            ("score_args", "progress file", kept_on_progress),
+        ):
             before = earlier_analysis.get(task, {}).get(key)
             now = analysis[task].get(key)
-            if None not in (before, now) and before != now and kept_arms:
+            if None not in (before, now) and before != now and kept:
                 raise ValueError(
                     f"{output} holds {task} arms trained on another {what} ({key} {before}, now "
                     f"{now}); re-run every arm of {task} or write to another --output"
