@@ -352,6 +352,36 @@ def test_action_noise_explores_reproducibly(checkpoint, tmp_path, monkeypatch):
     ]
 
 
+def test_tries_per_layout_repeat_each_layout_with_its_own_noise(checkpoint, tmp_path, monkeypatch):
+    """--tries_per_layout=2: episodes 2i and 2i+1 start from env seed `seed + i`; the first try is
+    the one-try run's episode, the second explores with its own noise, and the recording keeps
+    every try."""
+    recorded = RecordedActions(monkeypatch)
+    one = evaluate(eval_config(checkpoint, tmp_path / "one", num_episodes=2, action_noise=0.05))
+    recorded.take()
+    tries_cfg = eval_config(
+        checkpoint,
+        tmp_path / "tries",
+        num_episodes=4,
+        action_noise=0.05,
+        tries_per_layout=2,
+        record_root=tmp_path / "ds",
+    )
+    tries = evaluate(tries_cfg)["per_episode"]
+    assert [(r["seed"], r["attempt"]) for r in tries] == [(7, 0), (7, 1), (8, 0), (8, 1)]
+    for first, alone in zip(tries[::2], one["per_episode"], strict=True):
+        assert {**first, "episode_index": 0, "video": None} == {
+            **alone,
+            "episode_index": 0,
+            "video": None,
+        }
+    assert tries[0]["final_progress"] != tries[1]["final_progress"]
+    dataset = LeRobotDataset("local/ds", root=tmp_path / "ds", video_backend="pyav")
+    assert dataset.meta.total_episodes == 4
+    with pytest.raises(ValueError, match="--tries_per_layout"):
+        evaluate(eval_config(checkpoint, tmp_path / "bad", tries_per_layout=0))
+
+
 def test_bad_action_noise_is_refused(checkpoint, tmp_path):
     bad = [("--action_noise", {"action_noise": -0.1}),
            ("--action_noise", {"action_noise": float("nan")}),

@@ -186,3 +186,24 @@ def test_bad_rollout_noise_is_refused_before_any_work():
     for noise in (-0.01, float("nan")):
         with pytest.raises(ValueError, match="--rollout_noise must be >= 0"):
             bench_retrain.validate(bench_retrain.RetrainBenchConfig(rollout_noise=noise))
+
+
+def test_tries_per_layout_cover_fewer_fresh_layouts_each_round_several_times():
+    """--rollout_tries=4: a round's 100 rollouts are 25 fresh layouts tried 4 times (srpo-eval's
+    --tries_per_layout), no layout reused across rounds, in their own folders and protocol."""
+    cfg = bench_retrain.RetrainBenchConfig(rollout_noise=0.01, rollout_tries=4)
+    bench_retrain.validate(cfg)
+    assert bench_retrain.rollout_seeds(cfg, 1) == range(300_000, 300_025)
+    assert bench_retrain.rollout_seeds(cfg, 2) == range(300_025, 300_050)
+    assert bench_retrain.arm_folder(cfg, "filtered_bc") == "filtered_bc_noise0.01_tries4"
+    assert bench_retrain.protocol(cfg)["rollout_tries"] == 4
+    assert "rollout_tries" not in bench_retrain.protocol(bench_retrain.RetrainBenchConfig())
+    bad = [({"rollout_tries": 3}, "not a multiple of --rollout_tries=3"),
+           ({"rollout_tries": 0}, "--rollout_tries must be >= 1")]  # fmt: skip
+    for overrides, message in bad:
+        with pytest.raises(ValueError, match=message):
+            bench_retrain.validate(
+                bench_retrain.RetrainBenchConfig(**{"rollout_noise": 0.01, **overrides})
+            )
+    with pytest.raises(ValueError, match="--rollout_tries=4 needs --rollout_noise"):
+        bench_retrain.validate(bench_retrain.RetrainBenchConfig(rollout_tries=4))

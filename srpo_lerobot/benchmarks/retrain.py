@@ -93,6 +93,11 @@ class RetrainBenchConfig:
     # deterministic policy, which only succeeds again on layouts it already solves. Noisy rounds
     # are kept in their own folders (ARM_noiseSTD_seedS).
     rollout_noise: float = 0.0
+    # Tries per layout (srpo-eval's --tries_per_layout): a round's rollouts_per_round episodes
+    # cover rollouts_per_round / rollout_tries fresh layouts, each tried that many times with its
+    # own noise, so a layout the policy fails can hold a success in the buffer. Needs
+    # --rollout_noise; runs with tries are kept in their own folders (ARM_noiseSTD_triesK_seedS).
+    rollout_tries: int = 1
     # Held-out evaluation of every round: env seeds eval_seed .. eval_seed + eval_episodes - 1,
     # the same for every round, arm and seed (srpo-bench policy's evaluation seeds); the rollouts'
     # seeds must stay clear of them.
@@ -138,9 +143,10 @@ def eval_seeds(cfg: RetrainBenchConfig) -> range:
 
 
 def rollout_seeds(cfg: RetrainBenchConfig, round_index: int) -> range:
-    """Round `round_index`'s fresh layouts (rounds count from 1)."""
-    first = cfg.rollout_seed + (round_index - 1) * cfg.rollouts_per_round
-    return range(first, first + cfg.rollouts_per_round)
+    """Round `round_index`'s fresh layouts (rounds count from 1), each tried rollout_tries times."""
+    layouts = cfg.rollouts_per_round // cfg.rollout_tries
+    first = cfg.rollout_seed + (round_index - 1) * layouts
+    return range(first, first + layouts)
 
 
 def demo_seeds(cfg: RetrainBenchConfig, task: str) -> list[int]:
@@ -178,10 +184,20 @@ def validate(cfg: RetrainBenchConfig) -> None:
     for arm in cfg.arms:
         get_weighting(arm)
     lows = {"rounds": 0, "rollouts_per_round": 1, "eval_episodes": 1, "demos": 1,
-            "start_steps": 1, "rollout_noise": 0}  # fmt: skip
+            "start_steps": 1, "rollout_noise": 0, "rollout_tries": 1}  # fmt: skip
     for name, low in lows.items():
         if not getattr(cfg, name) >= low:  # NaN too (--rollout_noise)
             raise ValueError(f"--{name} must be >= {low}, got {getattr(cfg, name)}")
+    if cfg.rollouts_per_round % cfg.rollout_tries:
+        raise ValueError(
+            f"--rollouts_per_round={cfg.rollouts_per_round} is not a multiple of "
+            f"--rollout_tries={cfg.rollout_tries}; each layout gets the same number of tries"
+        )
+    if cfg.rollout_tries > 1 and not cfg.rollout_noise:
+        raise ValueError(
+            f"--rollout_tries={cfg.rollout_tries} needs --rollout_noise > 0 (e.g. 0.01): the "
+            "deterministic policy would repeat the same rollout on every try"
+        )
     if not cfg.train_seeds or not cfg.arms:
         raise ValueError("--train_seeds and --arms need at least one value each")
     if any(a.startswith("--steps=") for a in cfg.train_args):
@@ -289,8 +305,9 @@ def collect_rollouts(
     eval_cfg = SRPOEvalConfig(
         policy=PolicyPathConfig(path=checkpoint),
         task=task,
-        num_episodes=len(seeds),
+        num_episodes=cfg.rollouts_per_round,
         seed=seeds.start,
+        tries_per_layout=cfg.rollout_tries,
         output_dir=folder / "eval",
         num_workers=cfg.num_workers,
         num_videos=0,
@@ -306,8 +323,9 @@ def collect_rollouts(
         clear=folder,
     )
     logger.info(
-        "round %d [%s] %d episodes of %s, env seeds %d-%d, from %s",
-        round_index, name, len(seeds), task, seeds.start, seeds.stop - 1, checkpoint,
+        "round %d [%s] %d episodes of %s, env seeds %d-%d (%d tries each), from %s",
+        round_index, name, cfg.rollouts_per_round, task, seeds.start, seeds.stop - 1,
+        cfg.rollout_tries, checkpoint,
     )  # fmt: skip
     return folder / "dataset", runner.run(stage, lambda _: evaluate(eval_cfg)).seconds
 
@@ -318,7 +336,8 @@ def arm_folder(cfg: RetrainBenchConfig, arm: str) -> str:
     and overwrite no round of each other (another --round_steps redoes the rounds in place, as
     any changed flag)."""
     name = arm if cfg.round_init == RetrainBenchConfig.round_init else f"{arm}_{cfg.round_init}"
-    return f"{name}_noise{cfg.rollout_noise:g}" if cfg.rollout_noise else name
+    name = f"{name}_noise{cfg.rollout_noise:g}" if cfg.rollout_noise else name
+    return f"{name}_tries{cfg.rollout_tries}" if cfg.rollout_tries > 1 else name
 
 
 def arm_rounds(
@@ -415,6 +434,8 @@ def protocol(cfg: RetrainBenchConfig) -> dict[str, Any]:
         "rollouts_per_round": cfg.rollouts_per_round,
         "rollout_seed": cfg.rollout_seed,
         "rollout_noise": cfg.rollout_noise,
+        # only when set, so results measured before tries existed keep their protocol
+        **({"rollout_tries": cfg.rollout_tries} if cfg.rollout_tries > 1 else {}),
         "eval_episodes": cfg.eval_episodes,
         "eval_seed": cfg.eval_seed,
         "episode_length": cfg.episode_length,

@@ -91,6 +91,10 @@ class SRPOEvalConfig:
     action_noise: float = field(default=0.0, metadata={KEY_WHEN_SET: True})
     # Step-to-step correlation of that noise (0 = white; the jitter mode uses 0.8).
     action_noise_smoothing: float = field(default=0.8, metadata={KEY_WHEN_SET: True})
+    # Tries per layout: episodes i*K .. i*K+K-1 all start from env seed `seed + i`, each try with
+    # its own exploration noise (and a stochastic policy's own draws), so a layout the policy
+    # fails gets several chances to succeed. 1 = one episode per layout (lerobot-eval's).
+    tries_per_layout: int = field(default=1, metadata={KEY_WHEN_SET: True})
 
 
 @dataclass
@@ -108,6 +112,7 @@ class EpisodeResult:
     video: str | None
     sum_reward: float  # the env's reward (1 on success) summed and maxed, as lerobot-eval reports
     max_reward: float
+    attempt: int = 0  # the try on its layout (--tries_per_layout)
 
 
 def checkpoint_path(path: Path | None) -> Path:
@@ -197,15 +202,18 @@ def load_policy_config(cfg: SRPOEvalConfig) -> PreTrainedConfig:
 
 
 def episode_specs(cfg: SRPOEvalConfig, policy_cfg: PreTrainedConfig) -> list[EpisodeSpec]:
-    """Episode i from env seed `seed + i`, filmed if i < num_videos; cameras only where needed."""
+    """Episode i from env seed `seed + i // tries_per_layout` (try `i % tries_per_layout`),
+    filmed if i < num_videos; cameras only where needed."""
     record = cfg.record_root is not None
+    tries = cfg.tries_per_layout
     return [
         EpisodeSpec(
             task=cfg.task,
-            seed=cfg.seed + i,
+            seed=cfg.seed + i // tries,
             render=bool(policy_cfg.image_features) or record,
             video=i < cfg.num_videos,
             record=record,
+            attempt=i % tries,
         )
         for i in range(cfg.num_episodes)
     ]
@@ -221,6 +229,7 @@ def episode_result(episode: Episode, video: Path | None) -> EpisodeResult:
     return EpisodeResult(
         episode_index=episode.index,
         seed=episode.spec.seed,
+        attempt=episode.spec.attempt,
         success=episode.success,
         length=episode.length,
         final_progress=episode.progresses[-1],
@@ -242,6 +251,7 @@ def validate(cfg: SRPOEvalConfig) -> None:
         ("batch_size", 1),
         ("num_videos", 0),
         ("fps", 1),
+        ("tries_per_layout", 1),
     )
     for name, low in lows:
         if getattr(cfg, name) < low:
@@ -252,6 +262,12 @@ def validate(cfg: SRPOEvalConfig) -> None:
         raise ValueError(
             f"--action_noise must be >= 0 and --action_noise_smoothing in [0, 1), got "
             f"{cfg.action_noise} and {cfg.action_noise_smoothing}"
+        )
+    if cfg.tries_per_layout > 1 and not cfg.action_noise:
+        logger.warning(
+            "--tries_per_layout=%d without --action_noise: a deterministic policy repeats the "
+            "same rollout on each try; add --action_noise (e.g. 0.01) to explore",
+            cfg.tries_per_layout,
         )
     if cfg.task not in TASKS:
         raise ValueError(f"unknown task {cfg.task!r}; valid tasks: {', '.join(sorted(TASKS))}")

@@ -34,13 +34,14 @@ NOISE_STREAM = 7_001  # keeps an episode's noise apart from anything else seeded
 class JointNoise:
     """Exploring rollouts: an AR(1) process per episode on the joint targets,
     n_t = rho n_{t-1} + sqrt(1 - rho^2) std eps_t, stationary from the first step (n_0 ~ N(0, std)),
-    drawn from the episode's env seed alone, so a rollout is reproducible in any group or worker."""
+    drawn from the episode's env seed (and its try on that layout) alone, so a rollout is
+    reproducible in any group or worker."""
 
     std: float
     smoothing: float
 
-    def start(self, seed: int) -> dict[str, Any]:
-        rng = np.random.default_rng([seed, NOISE_STREAM])
+    def start(self, seed: int, attempt: int = 0) -> dict[str, Any]:
+        rng = np.random.default_rng(attempt_seed_words(seed, attempt))
         return {"rng": rng, "noise": None}
 
     def add(self, state: dict[str, Any], action: np.ndarray) -> np.ndarray:
@@ -54,6 +55,12 @@ class JointNoise:
         noisy = action.copy()
         noisy[..., :JOINTS] += state["noise"].astype(action.dtype)
         return noisy
+
+
+def attempt_seed_words(seed: int, attempt: int) -> list[int]:
+    """The noise stream of try `attempt` on the layout of env seed `seed`; the first try's is the
+    stream every rollout had before tries existed."""
+    return [seed, NOISE_STREAM] if attempt == 0 else [seed, NOISE_STREAM, attempt]
 
 
 def stack_observations(observations: list[dict[str, Any]]) -> dict[str, Any]:
@@ -85,12 +92,20 @@ class PolicyDecider:
         self._random_state: dict[str, Any] | None = None
 
     def start(self, group: list[Episode]) -> None:
-        set_seed(group[0].spec.seed)
+        first = group[0].spec
+        # a later try on the same layout draws a stochastic policy's noise apart from the first
+        set_seed(
+            first.seed
+            if first.attempt == 0
+            else int(
+                np.random.default_rng(attempt_seed_words(first.seed, first.attempt)).integers(2**31)
+            )
+        )
         self.policy.reset()
         self._random_state = get_rng_state()
         if self.noise is not None:
             for episode in group:
-                episode.decisions = self.noise.start(episode.spec.seed)
+                episode.decisions = self.noise.start(episode.spec.seed, episode.spec.attempt)
 
     def decide(self, group: list[Episode]) -> list[np.ndarray | None]:
         set_rng_state(self._random_state)

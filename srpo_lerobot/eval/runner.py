@@ -32,6 +32,7 @@ class EpisodeSpec:
     render: bool = True  # cameras on (the policy reads images)
     video: bool = False  # keep the video cameras after every step
     record: bool = False  # keep srpo-record's dataset frames (one action per decision)
+    attempt: int = 0  # the try on this layout (srpo-eval --tries_per_layout): its own randomness
 
 
 class Episode:
