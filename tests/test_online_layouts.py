@@ -64,6 +64,7 @@ def test_training_pool_starts_with_the_demonstrations_layouts():
         ("--heldout_layouts=8", ">= 32 held-out layouts"),
         ("--demos=9", "--demos \\(9\\) <= --initial_states \\(8\\)"),
         ("--keep_failed_groups=true", "--keep_failed_groups=.True. is not one of"),
+        ("--sft_recipe=policies/nope.yaml", "--sft_recipe=policies/nope.yaml does not exist"),
     ],
 )
 def test_bad_flags_are_refused_before_anything_runs(monkeypatch, tmp_path, flag, message):

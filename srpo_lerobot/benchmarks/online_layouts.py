@@ -44,7 +44,7 @@ from srpo_lerobot.scripts.bench import run_module
 from srpo_lerobot.utils.atomic_files import write_json_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description
-from srpo_lerobot.utils.paths import POLICY_RECIPES
+from srpo_lerobot.utils.paths import POLICY_RECIPES, repo_relative
 from srpo_lerobot.utils.stages import Stage, StageRunner
 from srpo_lerobot.viz.plots import save_figure
 
@@ -78,6 +78,9 @@ class OnlineLayoutsBenchConfig:
     demos: int = 8
     sft_steps: int = 2000
     sft_batch_size: int = 16
+    # The few-shot SFT's srpo-train recipe; policies/srpo_tokens_few_shot_keypoints.yaml adds the
+    # keypoint state a perception stack reports to the cameras.
+    sft_recipe: Path = FEW_SHOT_RECIPE
     encoder_episodes: int = 10
     world_model_steps: int = 500
     # Rounds; with eval_every=5, 41 rounds measure the policy after 0, 5, ..., 40 updates.
@@ -114,6 +117,11 @@ class OnlineLayoutsBenchConfig:
             )
         if self.eval_every < 1:
             raise ValueError(f"--eval_every={self.eval_every} must be >= 1")
+        if not Path(self.sft_recipe).is_file():
+            raise ValueError(
+                f"--sft_recipe={self.sft_recipe} does not exist; pass a srpo-train recipe such as "
+                f"{repo_relative(FEW_SHOT_RECIPE)}"
+            )
         check_loss_mean_flag(self.loss_mean)
         check_keep_failed_groups(self.keep_failed_groups)
 
@@ -158,7 +166,7 @@ def few_shot_checkpoint(cfg: OnlineLayoutsBenchConfig, task: str, runner: StageR
         "few_shot",
         [
             "srpo_lerobot.scripts.train",
-            f"--config_path={FEW_SHOT_RECIPE}",
+            f"--config_path={cfg.sft_recipe}",
             "--policy.discover_packages_path=srpo_lerobot.policies.srpo_tokens",
             f"--dataset.root={demo}",
             f"--steps={cfg.sft_steps}",
