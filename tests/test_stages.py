@@ -68,6 +68,33 @@ def test_edited_recipe_redoes_the_stage(tmp_path: Path) -> None:
     assert not runner.run(stage(tmp_path, command=command), work).reused, "recipe edited"
 
 
+def test_the_clones_own_paths_key_a_stage_relative_to_it(tmp_path: Path, monkeypatch) -> None:
+    """A recipe of the clone and its venv's python, named with the clone's absolute path, key the
+    stage as the same paths in another clone would: moving the clone redoes nothing (the recipe's
+    digest still counts)."""
+    from srpo_lerobot.utils import paths
+
+    def key_in(clone: Path) -> dict:
+        recipe = clone / "policies" / "x.yaml"
+        recipe.parent.mkdir(parents=True, exist_ok=True)
+        recipe.write_text("steps: 100\n")
+        monkeypatch.setattr(paths, "REPO_ROOT", clone)
+        command = [f"{clone}/.venv/bin/python", "-m", "train", f"--config_path={recipe}"]
+        return StageRunner(tmp_path / "state").key(stage(tmp_path, command=command))
+
+    here, moved = key_in(tmp_path / "clone"), key_in(tmp_path / "moved")
+    assert here == moved
+    assert here["command"][-1] == "--config_path=policies/x.yaml"
+    (tmp_path / "moved" / "policies" / "x.yaml").write_text("steps: 200\n")
+    monkeypatch.setattr(paths, "REPO_ROOT", tmp_path / "moved")
+    assert (
+        StageRunner(tmp_path / "state").key(
+            stage(tmp_path, command=[f"--config_path={tmp_path / 'moved' / 'policies' / 'x.yaml'}"])
+        )["recipes"]
+        != here["recipes"]
+    )
+
+
 def test_interrupted_stage_continues_with_its_resume_arguments(tmp_path: Path) -> None:
     work = Work(tmp_path / "step", fail=True)
     runner = StageRunner(tmp_path / "state")

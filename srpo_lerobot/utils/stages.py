@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from srpo_lerobot.utils.atomic_files import write_json_atomically
+from srpo_lerobot.utils.paths import without_repo_root
 
 logger = logging.getLogger(__name__)
 
@@ -80,9 +81,11 @@ class StageRunner:
         missing = [s for s in stage.upstream if s not in self.keys]
         if missing:
             raise ValueError(f"stage {stage.name!r} reads stages {missing} that have not run yet")
+        # the clone's own paths (recipes, its venv's python) count relative to it: the same
+        # inputs in another clone or a moved one are the same stage; the recipes' digests stay
         return {
-            "command": list(map(str, stage.command)),
-            "recipes": {str(p): file_digest(p) for p in stage.recipe_paths()},
+            "command": [without_repo_root(str(a)) for a in stage.command],
+            "recipes": {without_repo_root(str(p)): file_digest(p) for p in stage.recipe_paths()},
             "upstream": {name: self.keys[name] for name in stage.upstream},
         }
 
