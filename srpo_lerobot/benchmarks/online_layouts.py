@@ -356,7 +356,7 @@ def main(cfg: OnlineLayoutsBenchConfig) -> None:
         "command": "srpo-bench online_layouts " + " ".join(sys.argv[1:]),
         "device": device_description("cpu"),
         "settings": {
-            k: (str(v) if isinstance(v, Path) else v)
+            k: (repo_relative(v) if isinstance(v, Path) else v)
             for k, v in vars(cfg).items()
             if k != "clusters"
         }
