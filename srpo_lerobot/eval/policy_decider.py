@@ -63,6 +63,15 @@ def attempt_seed_words(seed: int, attempt: int) -> list[int]:
     return [seed, NOISE_STREAM] if attempt == 0 else [seed, NOISE_STREAM, attempt]
 
 
+def policy_seed(seed: int, attempt: int) -> int:
+    """The torch seed of a group starting with try `attempt` on env seed `seed`: the env seed for
+    the first try (as before tries existed), a draw from the try's stream for the later ones, so
+    a stochastic policy's noise differs between tries."""
+    if attempt == 0:
+        return seed
+    return int(np.random.default_rng(attempt_seed_words(seed, attempt)).integers(2**31))
+
+
 def stack_observations(observations: list[dict[str, Any]]) -> dict[str, Any]:
     """Env observations -> one batch, as a vector env returns them (pixels per camera)."""
     batch: dict[str, Any] = {
@@ -92,15 +101,7 @@ class PolicyDecider:
         self._random_state: dict[str, Any] | None = None
 
     def start(self, group: list[Episode]) -> None:
-        first = group[0].spec
-        # a later try on the same layout draws a stochastic policy's noise apart from the first
-        set_seed(
-            first.seed
-            if first.attempt == 0
-            else int(
-                np.random.default_rng(attempt_seed_words(first.seed, first.attempt)).integers(2**31)
-            )
-        )
+        set_seed(policy_seed(group[0].spec.seed, group[0].spec.attempt))
         self.policy.reset()
         self._random_state = get_rng_state()
         if self.noise is not None:

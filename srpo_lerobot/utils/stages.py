@@ -81,8 +81,8 @@ class StageRunner:
         missing = [s for s in stage.upstream if s not in self.keys]
         if missing:
             raise ValueError(f"stage {stage.name!r} reads stages {missing} that have not run yet")
-        # the clone's own paths (recipes, its venv's python) count relative to it: the same
-        # inputs in another clone or a moved one are the same stage; the recipes' digests stay
+        # paths inside the clone (its recipes, say) count relative to it: the same inputs in
+        # another clone or a moved one are the same stage; the recipes' digests still count
         return {
             "command": [without_repo_root(str(a)) for a in stage.command],
             "recipes": {without_repo_root(str(p)): file_digest(p) for p in stage.recipe_paths()},
