@@ -70,6 +70,13 @@ def test_retrain_bench_schema_reuse_and_rounds_without_success(tmp_path, monkeyp
         assert entry["rollout_success_by_round"] == [None, 0.0, 0.0]
         assert entry["by_seed"]["0"]["rounds_without_new_success"] == [1, 2]
         assert entry["by_seed"]["0"]["buffer_successes_by_round"] == [2, 2, 2]
+        # why the rounds move: where held-out failures end, what the rollouts added
+        diagnosed = entry["by_seed"]["0"]
+        stages = diagnosed["heldout_failure_stages_by_round"]
+        assert len(stages) == 3 and all(sum(s.values()) == 2 for s in stages)  # 2 failures each
+        assert diagnosed["start_layouts_still_solved_by_round"] == [0, 0, 0]
+        assert diagnosed["rollout_layouts_with_success_by_round"] == [None, 0, 0]
+        assert diagnosed["rollout_success_steps_by_round"] == [None, None, None]
         history = json.loads(
             (work / "put_apple" / f"{arm}_seed0" / "retrain_history.json").read_text()
         )
@@ -207,3 +214,31 @@ def test_tries_per_layout_cover_fewer_fresh_layouts_each_round_several_times():
             )
     with pytest.raises(ValueError, match="--rollout_tries=4 needs --rollout_noise"):
         bench_retrain.validate(bench_retrain.RetrainBenchConfig(rollout_tries=4))
+
+
+def test_round_diagnostics_say_what_each_round_kept_and_added(tmp_path):
+    def eval_info(name: str, episodes: list[tuple[int, bool, int, str]]) -> str:
+        path = tmp_path / name / "eval" / "eval_info.json"
+        path.parent.mkdir(parents=True)
+        rows = [{"seed": s, "success": ok, "length": n, "final_stage": stage}
+                for s, ok, n, stage in episodes]  # fmt: skip
+        path.write_text(json.dumps({"per_episode": rows}))
+        return str(path)
+
+    start = eval_info(
+        "start", [(1, True, 60, "placed"), (2, True, 70, "placed"), (3, False, 200, "start")]
+    )
+    held_out = eval_info(
+        "round1", [(1, False, 200, "lifted"), (2, True, 90, "placed"), (3, True, 80, "placed")]
+    )
+    rolled = [(7, True, 100, "placed"), (7, True, 120, "placed"), (8, False, 200, "start")]
+    eval_info("rollouts", [*rolled, (9, True, 110, "placed")])
+    rounds = [
+        {"eval": {"eval_info": start}, "sources": []},
+        {"eval": {"eval_info": held_out}, "sources": [str(tmp_path / "rollouts" / "dataset")]},
+    ]
+    d = bench_retrain.round_diagnostics(rounds)
+    assert d["start_layouts_still_solved_by_round"] == [2, 1]  # layout 2 kept, 1 lost
+    assert d["heldout_failure_stages_by_round"] == [{"start": 1}, {"lifted": 1}]
+    assert d["rollout_layouts_with_success_by_round"] == [None, 2]  # layouts 7 and 9
+    assert d["rollout_success_steps_by_round"] == [None, pytest.approx(110.0)]

@@ -23,6 +23,7 @@ import json
 import logging
 import os
 import sys
+from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -289,6 +290,11 @@ def start_policy(
     return history_row(0, demos, [], checkpoint.resolve(), folder / "eval", info, seconds=seconds)
 
 
+def rollouts_eval_info(dataset: Path) -> Path:
+    """srpo-eval's per-episode file of the rollouts recorded as `dataset` (collect_rollouts)."""
+    return dataset.parent / "eval" / EVAL_INFO_FILENAME
+
+
 def collect_rollouts(
     cfg: RetrainBenchConfig,
     task: str,
@@ -318,7 +324,7 @@ def collect_rollouts(
     stage = Stage(
         name,
         describe("srpo-eval", config=eval_cfg),
-        folder / "eval" / EVAL_INFO_FILENAME,  # written after the recording's last commit
+        rollouts_eval_info(folder / "dataset"),  # written after the recording's last commit
         upstream=upstream,
         clear=folder,
     )
@@ -379,6 +385,37 @@ def arm_rounds(
     return rounds
 
 
+def eval_episodes(eval_info: Path | str) -> list[dict]:
+    return json.loads(Path(eval_info).read_text())["per_episode"]
+
+
+def round_diagnostics(rounds: list[dict]) -> dict[str, list]:
+    """Why one seed's rounds rise or fall: where its held-out failures end, how many of the start's
+    solved held-out layouts each round still solves, and what each round's rollouts added
+    (layouts holding a success, the successes' mean length against the demonstrations')."""
+    heldout = [eval_episodes(row["eval"]["eval_info"]) for row in rounds]
+    solved = [{e["seed"] for e in episodes if e["success"]} for episodes in heldout]
+    out: dict[str, list] = {
+        "heldout_failure_stages_by_round": [
+            dict(Counter(e["final_stage"] for e in episodes if not e["success"]).most_common())
+            for episodes in heldout
+        ],
+        "start_layouts_still_solved_by_round": [len(s & solved[0]) for s in solved],
+        "rollout_layouts_with_success_by_round": [None],
+        "rollout_success_steps_by_round": [None],
+    }
+    for row in rounds[1:]:
+        rollouts = [
+            e for src in row["sources"] for e in eval_episodes(rollouts_eval_info(Path(src)))
+        ]
+        lengths = [e["length"] for e in rollouts if e["success"]]
+        out["rollout_layouts_with_success_by_round"].append(
+            len({e["seed"] for e in rollouts if e["success"]})
+        )
+        out["rollout_success_steps_by_round"].append(float(np.mean(lengths)) if lengths else None)
+    return out
+
+
 def summarise_arm(histories: dict[int, list[dict]], command: str) -> dict[str, Any]:
     """The schema's entry of one arm: per round, its seeds' held-out episodes pooled."""
     seeds = sorted(histories)
@@ -414,6 +451,7 @@ def summarise_arm(histories: dict[int, list[dict]], command: str) -> dict[str, A
                 "rounds_without_new_success": [
                     row["round"] for row in histories[s][1:] if row["successes_added"] == 0
                 ],
+                **round_diagnostics(histories[s]),
             }
             for s in seeds
         },
@@ -565,6 +603,31 @@ def markdown(results: dict, protocols: dict, seconds: dict, goals_by_task: dict,
                     f"{r['buffer_episodes_by_round'][k]} | "
                     f"{percent(r['rollout_success_by_round'][k])} |"
                 )
+    lines += [
+        "",
+        "Per seed, why the rounds move: held-out layouts of round 0's solved ones still solved; "
+        "where held-out failures end; rollout layouts holding a success and their successes' "
+        "mean steps:",
+        "",
+        "| task | arm | seed | round | start's layouts solved | failures end at | "
+        "rollout layouts with a success | rollout success steps |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for task, arms in results.items():
+        for arm, r in arms.items():
+            for seed, d in r["by_seed"].items():
+                for k, kept in enumerate(d.get("start_layouts_still_solved_by_round", [])):
+                    ends = ", ".join(
+                        f"{stage} {n}"
+                        for stage, n in d["heldout_failure_stages_by_round"][k].items()
+                    )
+                    layouts = d["rollout_layouts_with_success_by_round"][k]
+                    steps = d["rollout_success_steps_by_round"][k]
+                    lines.append(
+                        f"| {task} | {arm} | {seed} | {k} | {kept} | {ends or '-'} | "
+                        f"{'-' if layouts is None else layouts} | "
+                        f"{'-' if steps is None else f'{steps:.1f}'} |"
+                    )
     lines += ["", "Goals (issue 25):", ""]
     for task, verdict in goals_by_task.items():
         met = ", ".join(f"{name}: {'yes' if ok else 'NO'}" for name, ok in verdict.items())
