@@ -4,7 +4,10 @@ One control step holds the 8-D joint-position action for 1/fps s of physics (the
 open/close device: a command >= 0.5 closes it, so a learned policy's near-0 outputs cannot creep
 it shut), then renders the
 `front` and `wrist` cameras. `render_mode=None` skips the cameras (fast expert tests, IK
-rollouts); the observation then has no "pixels" entry.
+rollouts); the observation then has no "pixels" entry. An episode ends (a failure) when an object
+(any free body: fruit, plate, card, eraser) falls below the table top (`info["off_table"]`): one
+knocked off the table falls without end (the floor is scenery), and its keypoint offsets in the
+environment state would grow without bound.
 """
 
 from __future__ import annotations
@@ -29,6 +32,9 @@ from sim_xarm7.model import (
 from sim_xarm7.tasks import ENV_STATE_DIM, TASKS, Task
 
 GRIPPER_CLOSE_THRESHOLD = 0.5  # gripper commands at or above this close the gripper
+# An object this far below the table top (z = 0) has left the table: nothing recovers it, so the
+# episode ends there, as an operator would stop it (objects resting on the table sit above z = 0).
+OFF_TABLE_Z = -0.05
 
 
 class XArm7Env(gym.Env):
@@ -73,6 +79,14 @@ class XArm7Env(gym.Env):
         self._arm_ctrl = np.array([self.model.actuator(f"act{i}").id for i in range(1, 8)])
         self._gripper_ctrl = self.model.actuator(GRIPPER_ACTUATOR).id
         self._home_key = self.model.key("home").id
+        self._free_body_z = np.array(
+            [
+                self.model.jnt_qposadr[j] + 2
+                for j in range(self.model.njnt)
+                if self.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
+            ],
+            dtype=int,
+        )
         self._renderer: mujoco.Renderer | None = None
         self._step_count = 0
         self.physics_seconds = 0.0  # wall time spent in mj_step, for sim_xarm7.bench
@@ -133,7 +147,7 @@ class XArm7Env(gym.Env):
         self.physics_seconds += time.perf_counter() - start
         self._step_count += 1
         info = self._info()
-        terminated = bool(self.terminate_on_success and info["is_success"])
+        terminated = bool(self.terminate_on_success and info["is_success"]) or info["off_table"]
         return self._observation(), float(info["is_success"]), terminated, False, info
 
     def render(self) -> np.ndarray | None:
@@ -192,4 +206,5 @@ class XArm7Env(gym.Env):
             "progress": progress,
             "stage": stage,
             "object_state": np.asarray(self.task.object_state(), dtype=np.float32),
+            "off_table": bool(np.any(self.data.qpos[self._free_body_z] < OFF_TABLE_Z)),
         }

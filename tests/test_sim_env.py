@@ -120,3 +120,15 @@ def test_environment_state_is_tcp_and_keypoints_relative_to_it(name):
         state[3 : 3 + keypoints.size], (keypoints - tcp).reshape(-1), atol=1e-5
     )
     assert np.all(state[3 + keypoints.size :] == 0.0)  # zero padding up to ENV_STATE_DIM
+
+
+@pytest.mark.parametrize("name", CORE_TASKS)
+def test_an_object_off_the_table_ends_the_episode_as_a_failure(name):
+    env = XArm7Env(name, render_mode=None)
+    env.reset(seed=3)
+    hold = np.append(env.home_qpos, 0.0).astype(np.float32)
+    _, _, terminated, _, info = env.step(hold)
+    assert not terminated and not info["off_table"]  # at rest on the table
+    env.task.target.place(np.array([1.2, 0.0, -0.2]))  # beyond the table's edge, below its top
+    _, reward, terminated, _, info = env.step(hold)
+    assert terminated and info["off_table"] and not info["is_success"] and reward == 0.0

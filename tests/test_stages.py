@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from srpo_lerobot.utils.stages import Stage, StageRunner, describe
+from srpo_lerobot.utils import stages as stages_module
+from srpo_lerobot.utils.stages import Stage, StageRunner, describe, sim_digest
 
 
 class Work:
@@ -66,6 +67,30 @@ def test_edited_recipe_redoes_the_stage(tmp_path: Path) -> None:
     assert runner.run(stage(tmp_path, command=command), work).reused
     recipe.write_text("steps: 200\n")
     assert not runner.run(stage(tmp_path, command=command), work).reused, "recipe edited"
+
+
+def test_a_stage_that_runs_the_sim_redoes_when_the_sim_changes(tmp_path: Path, monkeypatch) -> None:
+    sim = tmp_path / "sim"
+    (sim / "assets").mkdir(parents=True)
+    (sim / "env.py").write_text("STEP = 1\n")
+    (sim / "assets" / "scene.xml").write_text("<mujoco/>")
+    monkeypatch.setattr(stages_module, "sim_digest", lambda: sim_digest(sim))
+    record, train = Work(tmp_path / "record"), Work(tmp_path / "train")
+
+    def run_both() -> tuple[bool, bool]:
+        runner = StageRunner(tmp_path / "state")
+        first = runner.run(stage(tmp_path, "record", runs_sim=True), record).reused
+        return first, runner.run(stage(tmp_path, "train", upstream=["record"]), train).reused
+
+    assert run_both() == (False, False)
+    assert run_both() == (True, True)
+    (sim / "notes.txt").write_text("not code")  # neither source nor scene: same sim
+    assert run_both() == (True, True)
+    (sim / "assets" / "scene.xml").write_text("<mujoco><option timestep='0.002'/></mujoco>")
+    assert run_both() == (False, False), "the scene changed: the recording and what reads it redo"
+    assert run_both() == (True, True)
+    key = StageRunner(tmp_path / "state").key(stage(tmp_path, "alone"))
+    assert "sim" not in key, "a stage that does not run the sim keeps its key"
 
 
 def test_the_clones_own_paths_key_a_stage_relative_to_it(tmp_path: Path, monkeypatch) -> None:

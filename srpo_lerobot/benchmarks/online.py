@@ -132,6 +132,7 @@ def one_shot_checkpoint(cfg: OnlineBenchConfig, task: str, runner: StageRunner) 
         ],
         demo / "meta" / "info.json",
         clear=demo,
+        runs_sim=True,
     )
     train = Stage(
         "one_shot",
@@ -173,6 +174,7 @@ def world_model(cfg: OnlineBenchConfig, task: str, runner: StageRunner, camera: 
         ],
         data / "meta" / "info.json",
         clear=data,
+        runs_sim=True,
     )
     fit_cfg = WorldModelConfig(steps=cfg.world_model_steps)
     fit = Stage(
@@ -330,6 +332,7 @@ def run_online_stage(
         resume_argv=["--resume=true"],
         partial=out / CONFIG_FILE,
         clear=out,
+        runs_sim=True,
     )
     runner.run(stage, lambda argv: run_online(replace(online, resume="--resume=true" in argv)))
     return json.loads((out / LOG_FILE).read_text())[: online.rounds]

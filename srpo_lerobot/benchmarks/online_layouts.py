@@ -161,6 +161,7 @@ def few_shot_checkpoint(cfg: OnlineLayoutsBenchConfig, task: str, runner: StageR
         ],
         demo / "meta" / "info.json",
         clear=demo,
+        runs_sim=True,
     )
     train = Stage(
         "few_shot",

@@ -102,6 +102,7 @@ def record_and_score(cfg: PolicyBenchConfig, task: str, runner: StageRunner) -> 
         resume_argv=["--resume=true"],
         partial=dataset / "meta" / "info.json",
         clear=dataset,
+        runs_sim=True,
     )
     score = Stage(
         "score",
@@ -157,6 +158,7 @@ def train_and_eval(
         run / "eval" / EVAL_INFO_FILENAME,
         upstream=[train.name],
         clear=run / "eval",
+        runs_sim=True,
     )
     wall = sum(runner.run(stage, run_module).seconds for stage in (train, evaluate))
     info = json.loads((run / "eval" / EVAL_INFO_FILENAME).read_text())

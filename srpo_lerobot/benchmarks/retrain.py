@@ -254,6 +254,7 @@ def record_demos(cfg: RetrainBenchConfig, task: str, runner: StageRunner) -> tup
         resume_argv=["--resume=true"],
         partial=demos / "meta" / "info.json",
         clear=demos,
+        runs_sim=True,
     )
 
     def work(argv: list[str]) -> None:
@@ -327,6 +328,7 @@ def collect_rollouts(
         rollouts_eval_info(folder / "dataset"),  # written after the recording's last commit
         upstream=upstream,
         clear=folder,
+        runs_sim=True,
     )
     logger.info(
         "round %d [%s] %d episodes of %s, env seeds %d-%d (%d tries each), from %s",

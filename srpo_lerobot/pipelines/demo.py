@@ -68,6 +68,7 @@ def plan(cfg: DemoConfig) -> list[Stage]:
             resume_argv=["--resume=true"],
             partial=dataset / "meta" / "info.json",
             clear=dataset,
+            runs_sim=True,
         ),
         Stage(
             "score",
@@ -118,6 +119,7 @@ def plan(cfg: DemoConfig) -> list[Stage]:
                 eval_dir / "eval_info.json",
                 clear=eval_dir,
                 upstream=[f"train_{arm}"],
+                runs_sim=True,
             )
         )
     stages.append(

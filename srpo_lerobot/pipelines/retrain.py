@@ -215,6 +215,7 @@ def run_eval(
         output_dir / EVAL_INFO_FILENAME,
         upstream=list(upstream),
         clear=output_dir,
+        runs_sim=True,
     )
     seconds = runner.run(stage, lambda _: evaluate(eval_cfg)).seconds
     return json.loads((output_dir / EVAL_INFO_FILENAME).read_text()), seconds

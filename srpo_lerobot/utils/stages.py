@@ -6,6 +6,9 @@ of the stages whose outputs it reads. A finished stage is reused only when its s
 the key asked for and its output still exists; an interrupted stage with the same key continues
 from what it left (when the stage knows how to resume); anything else starts over from scratch.
 
+A stage that runs the simulator (recordings, evaluations, online runs) also keys on the digest of
+the `sim_xarm7` package's files, so a change to the sim's code or scenes redoes what it produced.
+
 A config dataclass option added after stages were stored is marked `KEY_WHEN_SET`: it enters a
 key only when set to something other than its default, so adding it keeps every stored stage.
 """
@@ -36,6 +39,18 @@ def file_digest(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def sim_digest(root: Path | None = None) -> str:
+    """SHA-256 over the simulator package's source and scene files (names and contents)."""
+    if root is None:
+        import sim_xarm7
+
+        root = Path(sim_xarm7.__file__).parent
+    digest = hashlib.sha256()
+    for path in sorted(p for p in Path(root).rglob("*") if p.suffix in (".py", ".xml")):
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
 @dataclass
 class Stage:
     """One unit of work and where its result lives."""
@@ -55,6 +70,8 @@ class Stage:
     partial: Path | None = None
     # Output folder removed before a fresh (non-resumed) run.
     clear: Path | None = None
+    # Whether the stage runs the simulator: then the sim's code is one of its inputs.
+    runs_sim: bool = False
 
     def recipe_paths(self) -> list[Path]:
         named = [
@@ -83,11 +100,14 @@ class StageRunner:
             raise ValueError(f"stage {stage.name!r} reads stages {missing} that have not run yet")
         # paths inside the clone (its recipes, say) count relative to it: the same inputs in
         # another clone or a moved one are the same stage; the recipes' digests still count
-        return {
+        key = {
             "command": [without_repo_root(str(a)) for a in stage.command],
             "recipes": {without_repo_root(str(p)): file_digest(p) for p in stage.recipe_paths()},
             "upstream": {name: self.keys[name] for name in stage.upstream},
         }
+        if stage.runs_sim:
+            key["sim"] = sim_digest()
+        return key
 
     def stamp_path(self, name: str) -> Path:
         return self.state_dir / f"{name}.json"
