@@ -468,3 +468,24 @@ def test_episode_labels_and_videos_are_looked_up_by_episode_index(reference, tmp
         assert got.success == want.success == (ep == 1)
         np.testing.assert_array_equal(got.index, want.index)
         assert torch.equal(torch.from_numpy(got.frames), torch.from_numpy(want.frames))
+
+
+def test_a_few_extreme_episodes_that_set_a_dimensions_normalisation_are_named():
+    from srpo_lerobot.training.checks import outlier_dimensions
+
+    rng = np.random.default_rng(0)
+    episodes = np.repeat(np.arange(10), 20)
+    values = np.stack(
+        [
+            rng.uniform(0, 1, 200),  # ordinary motion
+            np.linspace(0, -0.3, 200),  # an object's height, until episode 3 drops it off the table
+            np.repeat(rng.uniform(-0.2, 0.2, 10), 20),  # a layout: constant within each episode
+            np.zeros(200),  # padding
+        ],
+        axis=1,
+    )
+    values[episodes == 3, 1] = -np.geomspace(1, 1000, 20)  # falling without end
+    found = outlier_dimensions(values, episodes)
+    assert [(hit["dim"], hit["episodes"]) for hit in found] == [(1, [3])]
+    values[episodes == 3, 1] = -0.3  # the same episode, caught by a floor
+    assert outlier_dimensions(values, episodes) == []

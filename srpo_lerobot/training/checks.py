@@ -5,12 +5,16 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Iterable
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.datasets import LeRobotDatasetMetadata
 from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK
 
+from srpo_lerobot.datasets.episodes import read_frame_columns
 from srpo_lerobot.training.weighting import AWR_WEIGHTINGS
 from srpo_lerobot.utils.safetensors_files import check_safetensors
 
@@ -88,4 +92,64 @@ def warn_on_progress_mismatch(
         logging.info(
             f"{progress_path} holds one-step advantages (--advantage.horizon=0, the paper's); the "
             f"policy acts {steps} steps per chunk: --advantage.horizon={steps} scores whole chunks."
+        )
+
+
+# A dimension whose std exceeds this many times the span most episodes cover (the 10th percentile
+# of the episodes' minima to the 90th of their maxima) is set by a few extreme episodes.
+OUTLIER_STD_RATIO = 10.0
+
+
+def outlier_dimensions(values: np.ndarray, episodes: np.ndarray) -> list[dict]:
+    """Dimensions of per-frame `values` (N, D) whose standard deviation is set by a few episodes
+    far outside what the others cover, with those episodes (`episodes`: (N,) episode indices)."""
+    frame = pd.DataFrame(values).assign(episode=episodes).groupby("episode")
+    low, high = frame.min(), frame.max()
+    found = []
+    for d in range(values.shape[1]):
+        lo = np.percentile(low[d], 10, method="higher")  # no interpolation towards an outlier
+        hi = np.percentile(high[d], 90, method="lower")
+        span, std = hi - lo, float(values[:, d].std())
+        if span <= 0 or std <= OUTLIER_STD_RATIO * span:
+            continue
+        outside = (low[d] < lo - OUTLIER_STD_RATIO * span) | (
+            high[d] > hi + OUTLIER_STD_RATIO * span
+        )
+        found.append(
+            {"dim": d, "std": std, "span": float(span),
+             "episodes": [int(e) for e in low.index[outside.to_numpy()]]}
+        )  # fmt: skip
+    return found
+
+
+def warn_on_outlier_frames(
+    meta: LeRobotDatasetMetadata, wanted: Iterable[str], rename_map: dict[str, str]
+) -> None:
+    """Warn where a few episodes set the normalisation (LeRobot's mean/std over the whole dataset)
+    of a feature the policy reads (`wanted`, policy-side names): every other frame is then
+    squeezed to a near-constant in that dimension."""
+    root, wanted = meta.root, set(wanted)
+    features = [
+        k
+        for k, spec in meta.features.items()
+        if rename_map.get(k, k) in wanted and spec.get("dtype") in ("float32", "float64")
+    ]
+    if not features:
+        return
+    frames = read_frame_columns(root, ["episode_index", *features])
+    lines, bad = [], set()
+    for key in features:
+        values = np.stack(frames[key].to_numpy()).astype(np.float64).reshape(len(frames), -1)
+        for hit in outlier_dimensions(values, frames["episode_index"].to_numpy()):
+            bad.update(hit["episodes"])
+            lines.append(
+                f"{key}[{hit['dim']}] (std {hit['std']:.3g} against {hit['span']:.3g} across most "
+                f"episodes; far outside in episodes {hit['episodes'][:8]})"
+            )
+    if lines:
+        logging.warning(
+            f"The normalisation statistics of {root} are set by a few extreme episodes in "
+            f"{len(lines)} dimension(s): {'; '.join(lines[:5])}. Such frames (an object that left "
+            "the workspace, a sensor glitch) flatten every other frame's normalised value there. "
+            f"Leave episodes {sorted(bad)[:20]} out (--dataset.episodes) or fix the recording."
         )

@@ -31,6 +31,7 @@ from lerobot.optim.factory import make_optimizer_and_scheduler
 from lerobot.policies import make_policy, make_pre_post_processors
 from lerobot.scripts.lerobot_train import _dataloader_worker_kwargs
 from lerobot.utils.constants import (
+    ACTION,
     CHECKPOINTS_DIR,
     LAST_CHECKPOINT_LINK,
     OBS_PREFIX,
@@ -61,6 +62,7 @@ from srpo_lerobot.training.checks import (
     TrainingInterrupted,
     check_checkpoint_files,
     resume_hint,
+    warn_on_outlier_frames,
     warn_on_progress_mismatch,
 )
 from srpo_lerobot.training.per_sample_loss import PerSampleLossModel, get_per_sample_loss
@@ -342,6 +344,7 @@ def _train(cfg: SRPOTrainConfig) -> Path:
         if indicator is not None:
             logging.info(f"advantage indicator on {indicator_target}: {indicator.get_stats()}")
         warn_on_progress_mismatch(cfg.weighting, Path(cfg.progress_path), meta, policy.config)
+        warn_on_outlier_frames(meta, [*policy.config.input_features, ACTION], cfg.rename_map or {})
 
     step = 0
     sampler_args = dict(
