@@ -79,7 +79,8 @@ class OnlineLayoutsBenchConfig:
     sft_steps: int = 2000
     sft_batch_size: int = 16
     # The few-shot SFT's srpo-train recipe; policies/srpo_tokens_few_shot_keypoints.yaml adds the
-    # keypoint state a perception stack reports to the cameras.
+    # keypoint state a perception stack reports to the cameras, srpo_tokens_few_shot_state.yaml
+    # reads that state and the joints alone (no camera; many times faster on a CPU).
     sft_recipe: Path = FEW_SHOT_RECIPE
     encoder_episodes: int = 10
     world_model_steps: int = 500
