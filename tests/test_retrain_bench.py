@@ -237,7 +237,8 @@ def test_round_diagnostics_say_what_each_round_kept_and_added(tmp_path):
         {"eval": {"eval_info": start}, "sources": []},
         {"eval": {"eval_info": held_out}, "sources": [str(tmp_path / "rollouts" / "dataset")]},
     ]
-    d = bench_retrain.round_diagnostics(rounds)
+    heldout = [bench_retrain.read_eval_info(row["eval"]["eval_info"]) for row in rounds]
+    d = bench_retrain.round_diagnostics(rounds, heldout)
     assert d["start_layouts_still_solved_by_round"] == [2, 1]  # layout 2 kept, 1 lost
     assert d["heldout_failure_stages_by_round"] == [{"start": 1}, {"lifted": 1}]
     assert d["rollout_layouts_with_success_by_round"] == [None, 2]  # layouts 7 and 9

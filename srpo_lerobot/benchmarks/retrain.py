@@ -23,7 +23,6 @@ import json
 import logging
 import os
 import sys
-from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ from lerobot.configs import parser
 
 from sim_xarm7.recording import plan_episode
 from sim_xarm7.tasks import TASKS
-from srpo_lerobot.benchmarks.policy import mean_steps_to_success
+from srpo_lerobot.benchmarks.policy import final_stages, mean_steps_to_success
 from srpo_lerobot.datasets.recording import RecordConfig, RecordDatasetConfig, record
 from srpo_lerobot.eval.evaluate import (
     EVAL_INFO_FILENAME,
@@ -387,20 +386,20 @@ def arm_rounds(
     return rounds
 
 
-def eval_episodes(eval_info: Path | str) -> list[dict]:
-    return json.loads(Path(eval_info).read_text())["per_episode"]
+def read_eval_info(path: Path | str) -> dict:
+    return json.loads(Path(path).read_text())
 
 
-def round_diagnostics(rounds: list[dict]) -> dict[str, list]:
-    """Why one seed's rounds rise or fall: where its held-out failures end, how many of the start's
-    solved held-out layouts each round still solves, and what each round's rollouts added
-    (layouts holding a success, the successes' mean length against the demonstrations')."""
-    heldout = [eval_episodes(row["eval"]["eval_info"]) for row in rounds]
-    solved = [{e["seed"] for e in episodes if e["success"]} for episodes in heldout]
+def round_diagnostics(rounds: list[dict], heldout: list[dict]) -> dict[str, list]:
+    """Why one seed's rounds rise or fall, from its rounds' histories and held-out eval_info files
+    (`heldout`, one per round): where its held-out failures end, how many of the start's solved
+    held-out layouts each round still solves, and what each round's rollouts added (layouts
+    holding a success, the successes' mean length against the demonstrations')."""
+    solved = [{e["seed"] for e in info["per_episode"] if e["success"]} for info in heldout]
     out: dict[str, list] = {
         "heldout_failure_stages_by_round": [
-            dict(Counter(e["final_stage"] for e in episodes if not e["success"]).most_common())
-            for episodes in heldout
+            final_stages({"per_episode": [e for e in info["per_episode"] if not e["success"]]})
+            for info in heldout
         ],
         "start_layouts_still_solved_by_round": [len(s & solved[0]) for s in solved],
         "rollout_layouts_with_success_by_round": [None],
@@ -408,7 +407,9 @@ def round_diagnostics(rounds: list[dict]) -> dict[str, list]:
     }
     for row in rounds[1:]:
         rollouts = [
-            e for src in row["sources"] for e in eval_episodes(rollouts_eval_info(Path(src)))
+            e
+            for src in row["sources"]
+            for e in read_eval_info(rollouts_eval_info(Path(src)))["per_episode"]
         ]
         lengths = [e["length"] for e in rollouts if e["success"]]
         out["rollout_layouts_with_success_by_round"].append(
@@ -422,6 +423,7 @@ def summarise_arm(histories: dict[int, list[dict]], command: str) -> dict[str, A
     """The schema's entry of one arm: per round, its seeds' held-out episodes pooled."""
     seeds = sorted(histories)
     n_rounds = len(histories[seeds[0]])
+    heldout = {s: [read_eval_info(row["eval"]["eval_info"]) for row in histories[s]] for s in seeds}
     entry: dict[str, Any] = {key: [] for key in (
         "success_by_round", "ci95_by_round", "mean_steps_to_success_by_round",
         "buffer_episodes_by_round", "rollout_success_by_round")}  # fmt: skip
@@ -429,7 +431,7 @@ def summarise_arm(histories: dict[int, list[dict]], command: str) -> dict[str, A
         rows = [histories[s][r] for s in seeds]
         successes = sum(row["eval"]["successes"] for row in rows)
         episodes = sum(row["eval"]["num_episodes"] for row in rows)
-        infos = [json.loads(Path(row["eval"]["eval_info"]).read_text()) for row in rows]
+        infos = [heldout[s][r] for s in seeds]
         added = sum(row["episodes_added"] for row in rows)
         entry["success_by_round"].append(successes / episodes)
         entry["ci95_by_round"].append(list(wilson_interval(successes, episodes)))
@@ -453,7 +455,7 @@ def summarise_arm(histories: dict[int, list[dict]], command: str) -> dict[str, A
                 "rounds_without_new_success": [
                     row["round"] for row in histories[s][1:] if row["successes_added"] == 0
                 ],
-                **round_diagnostics(histories[s]),
+                **round_diagnostics(histories[s], heldout[s]),
             }
             for s in seeds
         },
@@ -574,6 +576,10 @@ def percent(rate: float | None) -> str:
     return "-" if rate is None else f"{rate:.1%}"
 
 
+def steps_text(steps: float | None) -> str:
+    return "-" if steps is None else f"{steps:.1f}"
+
+
 def markdown(results: dict, protocols: dict, seconds: dict, goals_by_task: dict, plot: str) -> str:
     commands = sorted({r["command"] for arms in results.values() for r in arms.values()})
     lines = ["# Retrain benchmark (`srpo-bench retrain`)", "", *[f"`{c}`" for c in commands], ""]
@@ -601,7 +607,7 @@ def markdown(results: dict, protocols: dict, seconds: dict, goals_by_task: dict,
                 steps = r["mean_steps_to_success_by_round"][k]
                 lines.append(
                     f"| {task} | {arm} | {k} | {rate:.1%} [{lo:.1%}, {hi:.1%}] | "
-                    f"{'-' if steps is None else f'{steps:.1f}'} | "
+                    f"{steps_text(steps)} | "
                     f"{r['buffer_episodes_by_round'][k]} | "
                     f"{percent(r['rollout_success_by_round'][k])} |"
                 )
@@ -627,8 +633,7 @@ def markdown(results: dict, protocols: dict, seconds: dict, goals_by_task: dict,
                     steps = d["rollout_success_steps_by_round"][k]
                     lines.append(
                         f"| {task} | {arm} | {seed} | {k} | {kept} | {ends or '-'} | "
-                        f"{'-' if layouts is None else layouts} | "
-                        f"{'-' if steps is None else f'{steps:.1f}'} |"
+                        f"{'-' if layouts is None else layouts} | {steps_text(steps)} |"
                     )
     lines += ["", "Goals (issue 25):", ""]
     for task, verdict in goals_by_task.items():
