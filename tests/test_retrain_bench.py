@@ -189,6 +189,24 @@ def test_rounds_trained_another_way_keep_their_own_folders():
     assert bench_retrain.arm_folder(explore, "awr_state") == "awr_state_noise0.01"
 
 
+def test_round_train_args_reach_the_rounds_only_in_their_own_folders_and_protocol(tmp_path):
+    """--round_train_args change the rounds' srpo-train flags, not the start's (which the runs
+    share), and keep their rounds apart from the same arm's without them."""
+    flags = ["--layout_balance.enable=true"]
+    cfg = bench_retrain.RetrainBenchConfig(round_train_args=flags, train_args=["--batch_size=8"])
+    plain = bench_retrain.RetrainBenchConfig(train_args=["--batch_size=8"])
+    folder = bench_retrain.arm_folder(cfg, "filtered_bc")
+    assert folder.startswith("filtered_bc_r") and folder != bench_retrain.arm_folder(plain, "bc")
+    arm = bench_retrain.retrain_config(cfg, "put_apple", 0, "filtered_bc", tmp_path)
+    start = bench_retrain.retrain_config(cfg, "put_apple", 0, None, tmp_path)
+    assert arm.train_args == ["--batch_size=8", *flags]
+    assert start.train_args == ["--batch_size=8"]
+    assert bench_retrain.protocol(cfg)["round_train_args"] == flags
+    assert "round_train_args" not in bench_retrain.protocol(plain)
+    with pytest.raises(ValueError, match="--round_steps"):
+        bench_retrain.validate(bench_retrain.RetrainBenchConfig(round_train_args=["--steps=5"]))
+
+
 def test_bad_rollout_noise_is_refused_before_any_work():
     for noise in (-0.01, float("nan")):
         with pytest.raises(ValueError, match="--rollout_noise must be >= 0"):

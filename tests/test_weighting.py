@@ -654,3 +654,45 @@ def test_awr_phase_value_raises_a_grasp_that_holds_and_cuts_one_that_closes_on_n
     weights = weights.compute_batch_weights({"index": torch.arange(len(states))})[0].numpy()
     assert (weights[~success & (states[:, 1] > 0.5)] == 0).all()
     assert weights[grasp[:6]].min() > weights[grasp[6:]].max()
+
+
+def test_layout_balance_counts_repeated_tries_from_one_start_scene_once(tmp_path):
+    """Episodes 0-2 start from one scene (2 within the tolerance of 1, which chains), 3 and 4
+    from another (4 failed), 5 from a scene 2 mm away from 3: filtered_bc's tries of the first
+    scene weigh a third each, the lone successes 1, the failure 0; bc splits 3 and 4 in halves."""
+    from srpo_lerobot.training.weighting import LayoutBalanceConfig, start_scenes
+    from srpo_lerobot.training.weights_file import frame_weights
+
+    lengths = (4, 5, 3, 6, 4, 5)
+    first = [[0.0, 0.0], [0.0, 0.0], [0.0005, 0.0], [1.0, 0.5], [1.0, 0.5], [1.002, 0.5]]
+    rng = np.random.default_rng(0)
+    states = np.concatenate(
+        [np.r_[[f], rng.normal(size=(n - 1, 2))] for f, n in zip(first, lengths, strict=True)]
+    ).astype(np.float32)
+    write_state_data(tmp_path, states)
+    meta = state_meta(tmp_path, lengths, [1, 1, 1, 1, 0, 1], state_dim=2)
+    assert start_scenes(meta, 1e-3) == {0: 0, 1: 0, 2: 0, 3: 1, 4: 1, 5: 2}
+    assert start_scenes(meta, 0.0) == {0: 0, 1: 0, 2: 1, 3: 2, 4: 2, 5: 3}  # only identical
+    ctx = context(tmp_path, meta=meta)
+    balance = LayoutBalanceConfig(enable=True)
+    episode = np.repeat(np.arange(len(lengths)), lengths)
+
+    def per_episode(name):
+        weights = frame_weights(name, ctx, layout_balance=balance)["weight"].to_numpy()
+        return [float(np.unique(weights[episode == e]).item()) for e in range(len(lengths))]
+
+    np.testing.assert_allclose(per_episode("filtered_bc"), [1 / 3, 1 / 3, 1 / 3, 1, 0, 1])
+    np.testing.assert_allclose(per_episode("bc"), [1 / 3, 1 / 3, 1 / 3, 1 / 2, 1 / 2, 1])
+    unbalanced = frame_weights("filtered_bc", ctx)["weight"].to_numpy()
+    np.testing.assert_array_equal(unbalanced, np.repeat([1, 1, 1, 1, 0, 1], lengths))
+    with pytest.raises(ValueError, match="tolerance must be >= 0"):
+        LayoutBalanceConfig(enable=True, tolerance=-1.0)
+
+
+def test_layout_balance_refuses_a_weighting_computed_per_batch(tmp_path):
+    from srpo_lerobot.training.weighting import LayoutBalanceConfig
+    from srpo_lerobot.training.weights_file import frame_weights
+
+    progress_table(np.linspace(-1, 1, sum(LENGTHS))).to_parquet(tmp_path / "srpo_progress.parquet")
+    with pytest.raises(ValueError, match="fixed weight per frame"):
+        frame_weights("rabc", context(tmp_path), layout_balance=LayoutBalanceConfig(enable=True))

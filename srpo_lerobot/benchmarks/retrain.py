@@ -19,6 +19,7 @@ changed flag redoes exactly the stages that read it, and an interrupted run cont
 Writes bench/results/retrain.{json,md,png}.
 """
 
+import hashlib
 import json
 import logging
 import os
@@ -126,6 +127,10 @@ class RetrainBenchConfig:
     score_args: list[str] = field(default_factory=lambda: ["--advantage.horizon=10"])
     # Extra srpo-train flags for the starting policy and every round (not --steps: see above).
     train_args: list[str] = field(default_factory=list)
+    # Extra srpo-train flags for the rounds only, after train_args (e.g.
+    # --layout_balance.enable=true), so the rounds change and the start is reused; rounds with
+    # them are kept in their own folders (ARM_..._rDIGEST, a digest of the flags).
+    round_train_args: list[str] = field(default_factory=list)
     # Step limit of rollouts and evaluations; None keeps the task's own.
     episode_length: int | None = None
     # Videos saved per held-out evaluation.
@@ -200,7 +205,7 @@ def validate(cfg: RetrainBenchConfig) -> None:
         )
     if not cfg.train_seeds or not cfg.arms:
         raise ValueError("--train_seeds and --arms need at least one value each")
-    if any(a.startswith("--steps=") for a in cfg.train_args):
+    if any(a.startswith("--steps=") for a in [*cfg.train_args, *cfg.round_train_args]):
         raise ValueError("--train_args: set the steps with --start_steps and --round_steps")
     validate_round(retrain_config(cfg, cfg.tasks[0], cfg.train_seeds[0], cfg.arms[0], cfg.work_dir))
     problems = seed_overlaps(cfg)
@@ -222,7 +227,7 @@ def retrain_config(
         init=cfg.round_init,
         weighting=arm,
         seed=seed,
-        train_args=list(cfg.train_args),
+        train_args=[*cfg.train_args, *(cfg.round_train_args if arm is not None else [])],
         score=score_config(cfg),
         eval=RetrainEvalConfig(
             task=task,
@@ -338,13 +343,17 @@ def collect_rollouts(
 
 
 def arm_folder(cfg: RetrainBenchConfig, arm: str) -> str:
-    """The arm's folder (and stage names): rounds that start another way (--round_init) or
-    explore (--rollout_noise) get their own, so such runs share the demonstrations and the start
-    and overwrite no round of each other (another --round_steps redoes the rounds in place, as
-    any changed flag)."""
+    """The arm's folder (and stage names): rounds that start another way (--round_init),
+    explore (--rollout_noise) or train with --round_train_args get their own, so such runs share
+    the demonstrations and the start and overwrite no round of each other (another --round_steps
+    redoes the rounds in place, as any changed flag)."""
     name = arm if cfg.round_init == RetrainBenchConfig.round_init else f"{arm}_{cfg.round_init}"
     name = f"{name}_noise{cfg.rollout_noise:g}" if cfg.rollout_noise else name
-    return f"{name}_tries{cfg.rollout_tries}" if cfg.rollout_tries > 1 else name
+    name = f"{name}_tries{cfg.rollout_tries}" if cfg.rollout_tries > 1 else name
+    if cfg.round_train_args:
+        digest = hashlib.sha256("\n".join(cfg.round_train_args).encode()).hexdigest()[:8]
+        name = f"{name}_r{digest}"
+    return name
 
 
 def arm_rounds(
@@ -484,6 +493,8 @@ def protocol(cfg: RetrainBenchConfig) -> dict[str, Any]:
         "policy_recipe": repo_relative(cfg.policy_recipe),
         "policy_recipe_sha256": file_digest(cfg.policy_recipe),
         "train_args": list(cfg.train_args),
+        # only when set, so results measured before round_train_args existed keep their protocol
+        **({"round_train_args": list(cfg.round_train_args)} if cfg.round_train_args else {}),
         "score": json.loads(json.dumps(asdict(score_config(cfg)), default=str)),
     }
 

@@ -4,8 +4,9 @@
     srpo-weights --dataset.root=DIR --weighting=rabc --chunk_size=10 --output=rabc.parquet
 
 The file holds `index, episode_index, frame_index, weight` (the weights srpo-train would use with
-the same --weighting, --awr.*, --rabc.* and --recap.* flags; 0 where a weighting leaves a frame
-out); for --weighting=recap also `advantage_indicator`, the +1 / -1 input each frame trains with.
+the same --weighting, --awr.*, --rabc.*, --recap.* and --layout_balance.* flags; 0 where a
+weighting leaves a frame out); for --weighting=recap also `advantage_indicator`, the +1 / -1
+input each frame trains with.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from srpo_lerobot.training.advantage_conditioning import RECAPConfig
 from srpo_lerobot.training.weighting import (
     DEFAULT_WEIGHTING,
     AWRConfig,
+    LayoutBalanceConfig,
     RABCConfig,
     WeightingContext,
 )
@@ -46,6 +48,8 @@ class WeightsConfig:
     awr: AWRConfig = field(default_factory=AWRConfig)
     rabc: RABCConfig = field(default_factory=RABCConfig)
     recap: RECAPConfig = field(default_factory=RECAPConfig)
+    # As srpo-train --layout_balance.*: repeated tries from one start scene count as one episode.
+    layout_balance: LayoutBalanceConfig = field(default_factory=LayoutBalanceConfig)
     # The policy's action chunk (rabc compares progress this many frames ahead).
     chunk_size: int = 10
     # The progress file (default: DIR/srpo_progress.parquet, as srpo-score writes it).
@@ -72,7 +76,9 @@ def main() -> None:
             awr=cfg.awr,
             rabc=cfg.rabc,
         )
-        frames = frame_weights(cfg.weighting, ctx, cfg.recap, cfg.successes_only)
+        frames = frame_weights(
+            cfg.weighting, ctx, cfg.recap, cfg.successes_only, cfg.layout_balance
+        )
     except (ProgressFileError, ValueError, FileNotFoundError) as error:
         sys.exit(f"srpo-weights: error: {error}")
     path = write_weights(frames, cfg.output)

@@ -76,11 +76,13 @@ from srpo_lerobot.training.weighting import (
     DEFAULT_WEIGHTING,
     AWRConfig,
     IndexedWeights,
+    LayoutBalanceConfig,
     RABCConfig,
     WeightedFrameSampler,
     WeightingContext,
     effective_sample_size,
     get_weighting,
+    layout_balanced,
     success_episodes,
 )
 from srpo_lerobot.utils.atomic_files import atomic_path
@@ -116,6 +118,9 @@ class SRPOTrainConfig(TrainPipelineConfig):
     # of uniformly drawn frames: the same objective with full batches (WeightedFrameSampler).
     # Only for weightings with a fixed weight per frame (all but rabc).
     weighted_sampling: bool = False
+    # Repeated tries from one start scene count as one episode (LayoutBalanceConfig): for
+    # buffers of the policy's own rollouts, several tries per layout.
+    layout_balance: LayoutBalanceConfig = field(default_factory=LayoutBalanceConfig)
     # Observation features the policy reads (e.g. state only); None = all of the dataset's.
     input_features: list[str] | None = None
     num_workers: int = 0
@@ -149,6 +154,11 @@ class SRPOTrainConfig(TrainPipelineConfig):
             raise ValueError(
                 f"--weighted_sampling=true needs a fixed weight per frame; --weighting="
                 f"{self.weighting} computes its weights per batch: use --weighted_sampling=false"
+            )
+        if self.layout_balance.enable and not weighting.fixed_per_frame:
+            raise ValueError(
+                f"--layout_balance.enable=true needs a fixed weight per frame; --weighting="
+                f"{self.weighting} computes its weights per batch"
             )
         if self.seed is None:
             raise ValueError("--seed is required: runs must be reproducible")
@@ -338,6 +348,9 @@ def _train(cfg: SRPOTrainConfig) -> Path:
         rabc=cfg.rabc,
     )
     weighter = weighting.make(ctx)
+    if cfg.layout_balance.enable:
+        trained = dataset.episodes or list(meta.episodes["episode_index"])
+        weighter = layout_balanced(weighter, meta, trained, cfg.layout_balance, device)
     indicator = make_indicator(ctx, cfg.recap, cfg.seed) if indicator_target else None
     if is_main:
         logging.info(f"weighting {cfg.weighting}: {weighter.get_stats()}")

@@ -31,6 +31,8 @@ import pandas as pd
 import torch
 from lerobot.datasets import EpisodeAwareSampler, LeRobotDatasetMetadata
 from lerobot.utils.sample_weighting import SampleWeighter
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
 
 from srpo_lerobot.datasets.episodes import read_frame_columns
 from srpo_lerobot.datasets.labels import LABELS_FILENAME, labels_path, read_labels
@@ -166,6 +168,28 @@ class RABCConfig:
 
 
 @dataclass
+class LayoutBalanceConfig:
+    """srpo-train --layout_balance.*: repeated tries from one start scene count as one episode."""
+
+    # Divide each trained episode's weights by the number of trained episodes with any weight
+    # that start from the same scene: a layout the policy tried and solved four times then weighs
+    # what one demonstration of a layout does, so a buffer of the policy's own rollouts does not
+    # drown its demonstrations in repeats of the layouts it already solves.
+    enable: bool = False
+    # Two episodes start from the same scene when every dimension of their first frames'
+    # observation.state and observation.environment_state differs by at most this much, in the
+    # recorded units (rad, m); linked scenes chain (single linkage). Repeated sim tries start
+    # identically; a robot's resets differ by more, so there each episode is its own scene.
+    tolerance: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not self.tolerance >= 0:
+            raise ValueError(
+                f"--layout_balance.tolerance must be >= 0 (recorded units), got {self.tolerance}"
+            )
+
+
+@dataclass
 class WeightingContext:
     """What a weighting may read: the dataset metadata, its progress file and the policy's chunk."""
 
@@ -277,6 +301,62 @@ class WeightedFrameSampler(EpisodeAwareSampler):
         )  # fmt: skip
         for k in range(start, self._num_frames):
             yield self._frame_index(int(draws[k]))
+
+
+def start_scenes(meta: LeRobotDatasetMetadata, tolerance: float) -> dict[int, int]:
+    """episode_index -> start scene id: episodes whose first frames' state (STATE_FEATURES, raw
+    units) differ by at most `tolerance` in every dimension share a scene (chained)."""
+    keys = state_keys(meta)
+    if not keys:
+        raise ValueError(
+            f"--layout_balance.enable=true compares episodes' first frames in {list(STATE_FEATURES)}"
+            f", which the dataset at {meta.root} lacks; train without --layout_balance.enable"
+        )
+    episodes = np.asarray(meta.episodes["episode_index"], dtype=np.int64)
+    first = np.asarray(meta.episodes["dataset_from_index"], dtype=np.int64)
+    table = read_frame_columns(meta.root, keys).set_index("index").loc[first]
+    x = np.concatenate([np.stack(table[k].to_numpy()) for k in keys], axis=1).astype(np.float64)
+    pairs = [
+        (i, j)
+        for i in range(len(x))
+        for j in np.flatnonzero(np.abs(x[i + 1 :] - x[i]).max(axis=1) <= tolerance) + i + 1
+    ]
+    rows, cols = np.array(pairs, dtype=np.int64).reshape(-1, 2).T
+    links = sparse.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(x), len(x)))
+    _, scene = connected_components(links, directed=False)
+    return dict(zip(episodes.tolist(), scene.tolist(), strict=True))
+
+
+def layout_balanced(
+    weighter: SampleWeighter,
+    meta: LeRobotDatasetMetadata,
+    episodes: list[int],
+    cfg: LayoutBalanceConfig,
+    device: torch.device,
+) -> IndexedWeights:
+    """`weighter`'s fixed per-frame weights with each of the trained `episodes` divided by the
+    number of trained episodes with any weight that share its start scene (start_scenes)."""
+    if not hasattr(weighter, "weights_of"):
+        raise ValueError(
+            "--layout_balance.enable=true needs a weighting with a fixed weight per frame "
+            "(all but rabc)"
+        )
+    index, episode_index = dataset_frames(meta)
+    weights = np.asarray(weighter.weights_of(index), dtype=np.float64)
+    trained = np.isin(episode_index, episodes)
+    mass = pd.Series(np.where(trained, weights, 0.0)).groupby(episode_index).sum()
+    weighted = [int(e) for e in mass.index[mass.to_numpy() > 0]]
+    scene = start_scenes(meta, cfg.tolerance)
+    tries = pd.Series([scene[e] for e in weighted]).value_counts()
+    factor = {e: 1.0 / tries[scene[e]] for e in weighted}
+    scale = np.array([factor.get(int(e), 1.0) for e in episode_index])
+    repeated = int((tries > 1).sum())
+    logger.info(
+        "layout balance: %d weighted episodes start from %d scenes; %d scenes hold repeated "
+        "tries (at most %d), each try weighs 1 / its scene's tries",
+        len(weighted), len(tries), repeated, int(tries.max()) if len(tries) else 0,
+    )  # fmt: skip
+    return IndexedWeights(f"{weighter.name}+layout_balance", index, weights * scale, device)
 
 
 def step_advantages(progress: pd.DataFrame) -> np.ndarray:

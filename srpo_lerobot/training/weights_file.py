@@ -15,9 +15,11 @@ from lerobot.datasets import LeRobotDatasetMetadata
 from srpo_lerobot.datasets.progress_file import dataset_frames
 from srpo_lerobot.training.advantage_conditioning import RECAPConfig, make_indicator
 from srpo_lerobot.training.weighting import (
+    LayoutBalanceConfig,
     WeightingContext,
     effective_sample_size,
     get_weighting,
+    layout_balanced,
     success_episodes,
 )
 from srpo_lerobot.utils.atomic_files import atomic_path
@@ -32,9 +34,11 @@ def frame_weights(
     ctx: WeightingContext,
     recap: RECAPConfig | None = None,
     successes_only: bool = False,
+    layout_balance: LayoutBalanceConfig | None = None,
 ) -> pd.DataFrame:
     """`index, episode_index, frame_index, weight` for every frame of the dataset, as srpo-train
-    would weigh them with `--weighting=name` (and `--successes_only`: 0 on failed episodes; 0 for
+    would weigh them with `--weighting=name` (and `--successes_only`: 0 on failed episodes;
+    `layout_balance`: as --layout_balance.*; 0 for
     the frames a weighting leaves out; rabc's
     batch-normalised weights computed over the whole dataset as one batch); for recap also each
     frame's advantage indicator."""
@@ -47,12 +51,16 @@ def frame_weights(
     )
     frame_index = index - np.array([starts[e] for e in episode_index], dtype=np.int64)
     weighter = weighting.make(ctx)
+    trains_on_successes = weighting.successes_only or successes_only
+    if layout_balance is not None and layout_balance.enable:
+        trained = success_episodes(ctx.meta) if trains_on_successes else np.unique(episode_index)
+        weighter = layout_balanced(weighter, ctx.meta, list(trained), layout_balance, ctx.device)
     if weighting.fixed_per_frame:
         weights = np.asarray(weighter.weights_of(index), dtype=np.float64)
     else:
         batch_weights, _ = weighter.compute_batch_weights({"index": torch.as_tensor(index)})
         weights = batch_weights.detach().cpu().numpy().astype(np.float64)
-    if weighting.successes_only or successes_only:
+    if trains_on_successes:
         weights = np.where(np.isin(episode_index, success_episodes(ctx.meta)), weights, 0.0)
     frames = pd.DataFrame(
         {
