@@ -448,6 +448,24 @@ def test_weighted_sampling_with_per_batch_weights_is_refused(dataset_root, tmp_p
     assert "--weighted_sampling=false" in train_error(monkeypatch, *args)
 
 
+def test_layout_balance_trains_on_the_weightings_episodes_and_refuses_per_batch_weights(
+    dataset_root, tmp_path, monkeypatch
+):
+    seen = record_trained_frames(monkeypatch)
+    args = [f"--dataset.root={dataset_root}", *TINY_ACT, "--weighting=filtered_bc",
+            "--layout_balance.enable=true", "--weighted_sampling=true", "--steps=3",
+            f"--output_dir={tmp_path / 'run'}", "--seed=1"]  # fmt: skip
+    run_train(monkeypatch, *args)
+    episodes = torch.cat(seen) // EPISODE_LENGTH
+    assert len(episodes) == 3 * 4 and all(SUCCESS[e] for e in episodes.tolist())
+    refused = [f"--dataset.root={dataset_root}", *TINY_ACT, "--weighting=rabc",
+               "--layout_balance.enable=true", "--steps=2", f"--output_dir={tmp_path / 'r'}",
+               "--seed=1"]  # fmt: skip
+    assert "--layout_balance.enable=true needs a fixed weight per frame" in train_error(
+        monkeypatch, *refused
+    )
+
+
 @pytest.mark.parametrize("episodes", [None, [1, 3]])
 def test_policy_frames_reader_gives_lerobots_items(dataset_root, episodes):
     """Rows and action chunks served from memory equal LeRobot's own reads, padding included."""
