@@ -194,3 +194,21 @@ def test_bad_input_is_refused_with_a_clear_error(checkpoint, tmp_path):
         online_config(checkpoint, tmp_path / "x", failure_scale="successes").validate()
     with pytest.raises(ValueError, match=r"--loss_mean='sequence' is not one of"):
         online_config(checkpoint, tmp_path / "x", loss_mean="sequence").validate()
+
+
+def test_greedy_rollouts_execute_the_policys_greedy_decoding(checkpoint, tmp_path):
+    """Temperature 0 (the held-out rollouts): argmax tokens are recorded either way; a policy
+    saved with greedy_decoding="mean" executes the expected actions instead of the bins'."""
+    mean_checkpoint = save_tiny_checkpoint(tmp_path / "mean", greedy_decoding="mean")
+    runs = {}
+    for name, folder in (("argmax", checkpoint), ("mean", mean_checkpoint)):
+        policy, pre, post = load_policy(folder)
+        sim = SimPool(0, image_size=32, max_episode_steps=6)
+        try:
+            runs[name] = collect_rollouts(group_plans(1), sim, policy, pre, post, temperature=0.0)
+        finally:
+            sim.close()
+    argmax, mean = runs["argmax"][0], runs["mean"][0]
+    assert np.array_equal(argmax.tokens[0], mean.tokens[0])  # same weights, same first state
+    assert np.array_equal(argmax.video[0], mean.video[0])
+    assert not np.array_equal(argmax.video, mean.video)  # different actions executed

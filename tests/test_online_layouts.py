@@ -65,6 +65,7 @@ def test_training_pool_starts_with_the_demonstrations_layouts():
         ("--demos=9", "--demos \\(9\\) <= --initial_states \\(8\\)"),
         ("--keep_failed_groups=true", "--keep_failed_groups=.True. is not one of"),
         ("--sft_recipe=policies/nope.yaml", "--sft_recipe=policies/nope.yaml does not exist"),
+        ("--heldout_decoding=median", "--heldout_decoding must be one of"),
     ],
 )
 def test_bad_flags_are_refused_before_anything_runs(monkeypatch, tmp_path, flag, message):
@@ -117,6 +118,9 @@ def test_a_finished_run_is_reused_only_with_the_same_settings(monkeypatch, tmp_p
     assert calls[-1] == ("never", None, 0) and len(calls) == 2
     run("srpo_fixed_refs")
     assert calls[-1] == ("auto", tmp_path / "demos", 0)
+    run("srpo", heldout_decoding="mean")  # the held-out rollouts decode otherwise: redone
+    assert calls[-1] == ("auto", None, 0) and len(calls) == 4
+    assert policy.greedy_decoding == "mean"
 
 
 def test_the_one_group_benchmark_keeps_its_stage_keys(monkeypatch):

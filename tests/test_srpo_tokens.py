@@ -119,6 +119,23 @@ def test_sampling_is_seeded_and_greedy_is_argmax():
     assert torch.equal(greedy, policy.logits(batch).argmax(-1))
 
 
+def test_greedy_mean_decoding_is_the_expected_bin_centre_and_argmax_the_likeliest():
+    torch.manual_seed(0)
+    config = tiny_config()
+    policy = SRPOTokensPolicy(config).eval()
+    batch = random_batch(config, 2)
+    probabilities = policy.logits(batch).softmax(-1)
+    centres = tokens_to_action(torch.arange(config.n_bins), config.n_bins)
+    argmax = policy.predict_action_chunk(batch)
+    torch.testing.assert_close(argmax, tokens_to_action(probabilities.argmax(-1), config.n_bins))
+    policy.config.greedy_decoding = "mean"
+    mean = policy.predict_action_chunk(batch)
+    torch.testing.assert_close(mean, (probabilities * centres).sum(-1))
+    assert not torch.allclose(mean, argmax)
+    with pytest.raises(ValueError, match="greedy_decoding"):
+        tiny_config(greedy_decoding="median")
+
+
 def test_tokens_round_trip_within_half_a_bin():
     actions = torch.linspace(-1, 1, 101)
     decoded = tokens_to_action(action_to_tokens(actions, 256), 256)

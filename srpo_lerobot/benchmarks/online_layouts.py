@@ -35,6 +35,7 @@ from srpo_lerobot.benchmarks.online import (
     run_online_stage,
     world_model,
 )
+from srpo_lerobot.policies.srpo_tokens.configuration_srpo_tokens import GREEDY_DECODINGS
 from srpo_lerobot.rewards.srpo.clusters import ClusterConfig
 from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig
 from srpo_lerobot.rl.online.configuration import OnlineConfig
@@ -95,8 +96,13 @@ class OnlineLayoutsBenchConfig:
     initial_states: int = 64
     heldout_layouts: int = 32
     eval_every: int = 5
-    # Held-out rollouts' temperature (0: greedy, argmax tokens).
+    # Held-out rollouts' temperature (0: greedy decoding).
     heldout_temperature: float = 0.0
+    # How greedy rollouts decode the tokens (srpo_tokens' greedy_decoding, set on the few-shot
+    # policy for the online runs; the SFT does not depend on it): "argmax" or "mean" (the
+    # expected action over the bins: on put_apple's 100 held-out layouts of the policy benchmark
+    # 21 against 14 and 17 against 10 with two state starts, docs/benchmarks/online.md).
+    heldout_decoding: str = "argmax"
     temperature: float = 0.4
     epochs: int = 2
     loss_mean: str = "rollout"
@@ -125,6 +131,10 @@ class OnlineLayoutsBenchConfig:
             )
         check_loss_mean_flag(self.loss_mean)
         check_keep_failed_groups(self.keep_failed_groups)
+        if self.heldout_decoding not in GREEDY_DECODINGS:
+            raise ValueError(
+                f"--heldout_decoding must be one of {GREEDY_DECODINGS}, got {self.heldout_decoding!r}"
+            )
 
 
 def demo_layouts(task: str, seed: int, demos: int) -> list[int]:
@@ -202,6 +212,7 @@ def run_layouts_method(
     out = runner.state_dir.parent / f"{name}_seed{online_seed}"
     policy = PreTrainedConfig.from_pretrained(checkpoint)
     policy.pretrained_path = checkpoint
+    policy.greedy_decoding = cfg.heldout_decoding
     online = OnlineConfig(
         task=task,
         policy=policy,

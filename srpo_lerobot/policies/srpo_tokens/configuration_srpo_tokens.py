@@ -11,6 +11,9 @@ from dataclasses import dataclass, field
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
+# greedy_decoding values: the most likely bin, or the expected value over the bins
+GREEDY_DECODINGS = ("argmax", "mean")
+
 
 @PreTrainedConfig.register_subclass("srpo_tokens")
 @dataclass
@@ -45,8 +48,13 @@ class SRPOTokensConfig(PreTrainedConfig):
     # a perception stack reports); off by default: images + joint state only.
     use_env_state: bool = False
 
-    # select_action: 0 = greedy (argmax) decoding; > 0 = sample at this temperature.
+    # select_action: 0 = greedy decoding; > 0 = sample at this temperature.
     temperature: float = 0.0
+    # Greedy decoding (temperature 0, and srpo-online's held-out rollouts): "argmax" executes
+    # each dimension's most likely bin; "mean" its expected value over the bins' distribution,
+    # which varies smoothly with the state where the argmax jumps between bins learnt from other
+    # layouts. Sampling (temperature > 0) draws tokens either way.
+    greedy_decoding: str = "argmax"
 
     optimizer_lr: float = 3e-4
     optimizer_weight_decay: float = 1e-4
@@ -68,6 +76,10 @@ class SRPOTokensConfig(PreTrainedConfig):
             )
         if self.n_bins < 2:
             raise ValueError(f"n_bins must be >= 2, got {self.n_bins}")
+        if self.greedy_decoding not in GREEDY_DECODINGS:
+            raise ValueError(
+                f"greedy_decoding must be one of {GREEDY_DECODINGS}, got {self.greedy_decoding!r}"
+            )
         if self.temperature < 0:
             raise ValueError(f"temperature must be >= 0 (0 = greedy), got {self.temperature}")
 

@@ -218,9 +218,23 @@ class SRPOTokensPolicy(PreTrainedPolicy):
         return per_sample.mean(), metrics
 
     @torch.no_grad()
+    def greedy_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
+        """Normalised actions (B, chunk, dim) of greedy decoding: each dimension's most likely
+        bin centre ("argmax") or its expected value over the bin centres ("mean"), as
+        config.greedy_decoding says."""
+        log_dist = self.log_distribution(batch, 1.0)
+        if self.config.greedy_decoding == "argmax":
+            return tokens_to_action(log_dist.argmax(dim=-1), self.config.n_bins)
+        centres = tokens_to_action(torch.arange(self.config.n_bins), self.config.n_bins)
+        return (log_dist.exp() * centres.to(log_dist)).sum(-1)
+
+    @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """Normalised actions (B, chunk_size, action_dim) at the config's temperature."""
+        """Normalised actions (B, chunk_size, action_dim) at the config's temperature (at 0,
+        greedy_action_chunk)."""
         self.eval()
+        if self.config.temperature <= 0:
+            return self.greedy_action_chunk(batch)
         tokens, _ = self.sample_tokens(batch, self.config.temperature)
         return tokens_to_action(tokens, self.config.n_bins)
 

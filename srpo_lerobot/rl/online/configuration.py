@@ -32,6 +32,7 @@ ADDED_SETTINGS = {
     "heldout_layouts": 32,
     "heldout_seed": None,
     "heldout_temperature": 0.0,
+    "greedy_decoding": "argmax",
 }
 
 
@@ -186,6 +187,8 @@ class OnlineConfig:
             if k not in ("policy", "encoder", "clusters", "output_dir")
         }
         out["policy_path"] = str(self.policy.pretrained_path)
+        # how greedy (held-out) rollouts decode; srpo_tokens' greedy_decoding
+        out["greedy_decoding"] = getattr(self.policy, "greedy_decoding", "argmax")
         out["encoder"] = {"type": self.encoder.type, **asdict(self.encoder)}
         out["clusters"] = asdict(self.clusters)
         if self.reference_root is not None:

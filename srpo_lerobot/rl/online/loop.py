@@ -291,6 +291,9 @@ def run_online(cfg: OnlineConfig) -> list[dict]:
             )
         heldout = heldout_pools(cfg, tasks) if cfg.eval_every else None
         policy, _, _ = load_policy(resume_from / POLICY_DIR if resume_from else start_path)
+        # how greedy (held-out) rollouts decode is the run's setting (--policy.greedy_decoding),
+        # not only the saved checkpoint's; the round checkpoints keep it
+        policy.config.greedy_decoding = cfg.recipe()["greedy_decoding"]
         optimizer = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=0.0)
         if resume_from:
             state = torch.load(resume_from / TRAINING_STATE, weights_only=False)

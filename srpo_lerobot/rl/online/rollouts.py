@@ -132,7 +132,13 @@ class TokenSampler:
         tokens, log_probs = self.policy.sample_tokens(
             batch, self.temperature, [e.decisions.generator for e in active]
         )
-        actions = self.postprocessor(tokens_to_action(tokens, config.n_bins)).numpy()
+        greedy_mean = self.temperature <= 0 and config.greedy_decoding == "mean"
+        normalised = (
+            self.policy.greedy_action_chunk(batch)
+            if greedy_mean
+            else tokens_to_action(tokens, config.n_bins)
+        )
+        actions = self.postprocessor(normalised).numpy()
         chunks = {}
         for row, episode in enumerate(active):
             episode.decisions.record(
