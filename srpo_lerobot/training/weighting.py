@@ -349,7 +349,7 @@ def layout_balanced(
     scene = start_scenes(meta, cfg.tolerance)
     tries = pd.Series([scene[e] for e in weighted]).value_counts()
     factor = {e: 1.0 / tries[scene[e]] for e in weighted}
-    scale = np.array([factor.get(int(e), 1.0) for e in episode_index])
+    scale = pd.Series(episode_index).map(factor).fillna(1.0).to_numpy()
     repeated = int((tries > 1).sum())
     logger.info(
         "layout balance: %d weighted episodes start from %d scenes; %d scenes hold repeated "

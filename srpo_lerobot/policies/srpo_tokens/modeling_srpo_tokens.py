@@ -168,10 +168,11 @@ class SRPOTokensPolicy(PreTrainedPolicy):
         `generator` may be one generator per sample, so each sample's draws depend on its own
         seed only. The log-probs are under the distribution sampled from (T = 1 when greedy).
         """
-        log_dist = self.log_distribution(batch, temperature if temperature > 0 else 1.0)
         if temperature <= 0:
-            tokens = log_dist.argmax(dim=-1)
-        elif generator is None or isinstance(generator, torch.Generator):
+            tokens, log_probs, _ = self.greedy_decode(batch)
+            return tokens, log_probs
+        log_dist = self.log_distribution(batch, temperature)
+        if generator is None or isinstance(generator, torch.Generator):
             flat = log_dist.exp().reshape(-1, self.config.n_bins)
             tokens = torch.multinomial(flat, 1, generator=generator).view(log_dist.shape[:-1])
         else:
@@ -218,23 +219,26 @@ class SRPOTokensPolicy(PreTrainedPolicy):
         return per_sample.mean(), metrics
 
     @torch.no_grad()
-    def greedy_action_chunk(self, batch: dict[str, Tensor]) -> Tensor:
-        """Normalised actions (B, chunk, dim) of greedy decoding: each dimension's most likely
-        bin centre ("argmax") or its expected value over the bin centres ("mean"), as
+    def greedy_decode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        """Greedy decoding from one forward pass: the argmax tokens (B, chunk, dim), their
+        log-probs (T = 1) and the normalised actions to execute: the tokens' bin centres
+        ("argmax") or each dimension's expected value over the bin centres ("mean"), as
         config.greedy_decoding says."""
         log_dist = self.log_distribution(batch, 1.0)
+        tokens = log_dist.argmax(dim=-1)
+        log_probs = log_dist.gather(-1, tokens.unsqueeze(-1)).squeeze(-1)
         if self.config.greedy_decoding == "argmax":
-            return tokens_to_action(log_dist.argmax(dim=-1), self.config.n_bins)
+            return tokens, log_probs, tokens_to_action(tokens, self.config.n_bins)
         centres = tokens_to_action(torch.arange(self.config.n_bins), self.config.n_bins)
-        return (log_dist.exp() * centres.to(log_dist)).sum(-1)
+        return tokens, log_probs, (log_dist.exp() * centres.to(log_dist)).sum(-1)
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """Normalised actions (B, chunk_size, action_dim) at the config's temperature (at 0,
-        greedy_action_chunk)."""
+        greedy_decode's)."""
         self.eval()
         if self.config.temperature <= 0:
-            return self.greedy_action_chunk(batch)
+            return self.greedy_decode(batch)[2]
         tokens, _ = self.sample_tokens(batch, self.config.temperature)
         return tokens_to_action(tokens, self.config.n_bins)
 

@@ -129,15 +129,13 @@ class TokenSampler:
             )
         )
         config = self.policy.config
-        tokens, log_probs = self.policy.sample_tokens(
-            batch, self.temperature, [e.decisions.generator for e in active]
-        )
-        greedy_mean = self.temperature <= 0 and config.greedy_decoding == "mean"
-        normalised = (
-            self.policy.greedy_action_chunk(batch)
-            if greedy_mean
-            else tokens_to_action(tokens, config.n_bins)
-        )
+        if self.temperature <= 0:  # greedy: executed as config.greedy_decoding says
+            tokens, log_probs, normalised = self.policy.greedy_decode(batch)
+        else:
+            tokens, log_probs = self.policy.sample_tokens(
+                batch, self.temperature, [e.decisions.generator for e in active]
+            )
+            normalised = tokens_to_action(tokens, config.n_bins)
         actions = self.postprocessor(normalised).numpy()
         chunks = {}
         for row, episode in enumerate(active):
