@@ -301,6 +301,52 @@ def test_aligned_progress_puts_every_episode_on_one_scale(root, tmp_path):
     assert result.summary["progress"]["method"] == "aligned"
 
 
+def test_aligned_progress_can_read_the_robots_state_beside_the_images(root, tmp_path):
+    """--progress.state_weight: each frame's image features and the robot's observation.state,
+    each block standardised over the successes' frames and divided by the root of its width,
+    the state times the weight; the paper's construction and a missing key are refused."""
+    from srpo_lerobot.rewards.srpo.encoders import make_encoder
+    from srpo_lerobot.rewards.srpo.episode_cache import _encode_pass
+    from srpo_lerobot.rewards.srpo.progress_methods import StepLoader
+
+    cfg = _config(root, tmp_path, RandomCNNConfig(), method="aligned", state_weight=2.0)
+    with_state = score_dataset(cfg)
+    images_only = score_dataset(_config(root, tmp_path, RandomCNNConfig(), method="aligned"))
+    assert with_state.summary["progress"]["state_weight"] == 2.0
+    assert not np.allclose(with_state.table["progress"], images_only.table["progress"])
+
+    reader = EpisodeReader(DatasetConfig(root=root))
+    encoder = make_encoder(RandomCNNConfig(), reader=reader, seed=0)
+    records = _encode_pass(reader, encoder, cfg.progress, tmp_path / "cache")
+    successes = [r for r in records if r["success"]]
+    loader = StepLoader(reader, encoder)
+    raw = {int(r["episode_index"]): loader(r) for r in records}
+    loader.with_state("observation.state", 2.0, successes)
+    data = pd.read_parquet(root / "data").set_index("index")
+    state = np.stack(data["observation.state"].to_numpy())
+    success_rows = np.concatenate([r["index"] for r in successes])
+    images = np.concatenate([raw[int(r["episode_index"])] for r in successes])
+    for r in records:
+        features = loader(r)
+        width = raw[int(r["episode_index"])].shape[1]
+        assert features.shape[1] == width + 2
+        expected = (state[r["index"]] - state[success_rows].mean(0)) / (
+            state[success_rows].std(0) * np.sqrt(2)
+        )
+        np.testing.assert_allclose(features[:, width:], 2.0 * expected, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(
+            features[:, :width],
+            (raw[int(r["episode_index"])] - images.mean(0))
+            / (np.maximum(images.std(0), 1e-6) * np.sqrt(width)),
+            rtol=1e-4,
+            atol=1e-5,
+        )
+    with pytest.raises(ValueError, match="method=aligned"):
+        score_dataset(_config(root, tmp_path, state_weight=1.0))
+    with pytest.raises(DatasetError, match="state_key"):
+        score_dataset(_config(root, tmp_path, method="aligned", state_weight=1.0, state_key="nope"))
+
+
 def test_ground_truth_oracle_is_the_sims_progress_and_needs_it(root, tmp_path):
     """The benchmark oracle: every episode's progress is its sim.progress frame feature, and a
     dataset without that feature is refused with what to use instead."""

@@ -34,6 +34,7 @@ from srpo_lerobot.benchmarks.progress_report import (
 )
 from srpo_lerobot.datasets.episodes import DatasetConfig, Episode, EpisodeReader
 from srpo_lerobot.datasets.progress_file import dataset_frames
+from srpo_lerobot.datasets.states import state_features, state_keys
 from srpo_lerobot.rewards.srpo.clusters import ClusterConfig, fit_success_clusters
 from srpo_lerobot.rewards.srpo.encoders import EncoderConfig, make_encoder
 from srpo_lerobot.rewards.srpo.encoders.world_model import WorldModelConfig, fit_world_model
@@ -50,7 +51,6 @@ from srpo_lerobot.rewards.srpo.progress_methods import (
     failure_curve,
 )
 from srpo_lerobot.rewards.srpo.scoring import ScoreConfig, score_dataset
-from srpo_lerobot.training.weighting import state_features, state_keys
 from srpo_lerobot.utils.atomic_files import write_json_atomically, write_text_atomically
 from srpo_lerobot.utils.cli import configure_logging, stop_on_sigterm
 from srpo_lerobot.utils.machine import device_description

@@ -35,9 +35,9 @@ def plot_curves(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    base = [
-        n for n in results if "@" not in n and all(entry_name(n, m) in results for m in methods)
-    ]
+    # one row per encoder entry (its name without the construction), also when `paper` is not run
+    names = dict.fromkeys(n.partition("@")[0] for n in results)
+    base = [n for n in names if all(entry_name(n, m) in results for m in methods)]
     fig, axes = plt.subplots(
         len(base), len(methods), figsize=(5.5 * len(methods), 3.0 * len(base)), squeeze=False
     )

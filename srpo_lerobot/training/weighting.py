@@ -37,6 +37,7 @@ from scipy.sparse.csgraph import connected_components
 from srpo_lerobot.datasets.episodes import read_frame_columns
 from srpo_lerobot.datasets.labels import LABELS_FILENAME, labels_path, read_labels
 from srpo_lerobot.datasets.progress_file import dataset_frames, load_progress
+from srpo_lerobot.datasets.states import STATE_FEATURES, state_features, state_keys
 from srpo_lerobot.utils.stages import KEY_WHEN_SET
 
 logger = logging.getLogger(__name__)
@@ -374,39 +375,6 @@ def trajectory_advantages(progress: pd.DataFrame) -> np.ndarray:
     """
     final = progress.groupby("episode_index")["progress"].transform("last").to_numpy()
     return (final - final.mean()) / max(float(final.std()), 1e-8)
-
-
-STATE_FEATURES = ("observation.state", "observation.environment_state")
-
-
-def state_keys(meta: LeRobotDatasetMetadata) -> list[str]:
-    """The STATE_FEATURES the dataset records."""
-    return [k for k in STATE_FEATURES if k in meta.features]
-
-
-def state_features(meta: LeRobotDatasetMetadata, keys: list[str] | None = None) -> np.ndarray:
-    """Every frame's observation.state (+ observation.environment_state), or the given `keys`,
-    sorted by `index` and standardised per dimension: the space in which awr_state looks for
-    neighbouring states. Rows line up with `dataset_frames(meta)` (checked)."""
-    keys = state_keys(meta) if keys is None else keys
-    if not keys:
-        raise ValueError(f"The dataset at {meta.root} records none of {list(STATE_FEATURES)}")
-    table = read_frame_columns(meta.root, keys)
-    frames = len(dataset_frames(meta)[0])
-    if len(table) != frames:
-        raise ValueError(
-            f"The data files at {meta.root} hold {len(table)} frames, the episode table "
-            f"{frames}; the dataset is inconsistent (re-record it)"
-        )
-    features = np.concatenate([np.stack(table[k].to_numpy()) for k in keys], axis=1)
-    features = features.astype(np.float64)
-    bad = ~np.isfinite(features).all(axis=1)
-    if bad.any():
-        raise ValueError(
-            f"{int(bad.sum())} frames of the dataset at {meta.root} have non-finite {keys} "
-            f"(first: index {int(table['index'].to_numpy()[bad][0])}); re-record those episodes"
-        )
-    return (features - features.mean(0)) / np.maximum(features.std(0), 1e-6)
 
 
 def episode_bounds(episode_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

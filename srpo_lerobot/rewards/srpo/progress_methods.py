@@ -5,14 +5,17 @@ successes and failures) and the benchmark oracle `ground_truth`, registered in P
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from srpo_lerobot.datasets.episodes import (
+    DatasetError,
     EpisodeReader,
 )
+from srpo_lerobot.datasets.progress_file import dataset_frames
+from srpo_lerobot.datasets.states import state_features
 from srpo_lerobot.rewards.srpo.alignment import (
     AlignedReferences,
     aligned_progress,
@@ -25,6 +28,7 @@ from srpo_lerobot.rewards.srpo.progress import (
     failure_progress,
     failure_progress_episode_max,
 )
+from srpo_lerobot.utils.stages import KEY_WHEN_SET
 
 MODES = ("causal", "prefix")
 
@@ -54,6 +58,12 @@ class ProgressConfig:
     context_weight: float = 0.0
     # aligned: probability per step of a jump anywhere along a reference (e.g. an object dropped).
     jump: float = 0.01
+    # aligned: weight of the robot's own recorded state (`state_key`, standardised) beside each
+    # frame's image features, both blocks scaled alike over the dataset's successes; 0: images only.
+    # It places fold_towel's failures along the successes (GT Spearman 0.92 / 0.96), not
+    # pick-and-place across layouts (docs/benchmarks/progress.md, "The robot's own state").
+    state_weight: float = field(default=0.0, metadata={KEY_WHEN_SET: True})
+    state_key: str = field(default="observation.state", metadata={KEY_WHEN_SET: True})
 
 
 def failure_curve(to_success: np.ndarray, scale: FailureScale, cfg: ProgressConfig) -> np.ndarray:
@@ -64,17 +74,58 @@ def failure_curve(to_success: np.ndarray, scale: FailureScale, cfg: ProgressConf
 
 
 class StepLoader:
-    """An episode's cached per-frame features (re-encoded when too wide to cache)."""
+    """An episode's cached per-frame features (re-encoded when too wide to cache); with a
+    `state_weight`, the robot's standardised state appended (`with_state`)."""
 
     def __init__(self, reader: EpisodeReader, encoder: Encoder):
         self.reader, self.encoder = reader, encoder
+        self.state: np.ndarray | None = None
+
+    def with_state(self, key: str, weight: float, successes: list[dict]) -> None:
+        """Append `weight` x the dataset's standardised `key` to every frame's features. Each
+        block is standardised per dimension over `successes`' frames and divided by the root of
+        its width, so image and state features count alike at weight 1 whatever their sizes."""
+        if key not in self.reader.meta.features:
+            raise DatasetError(
+                f"--progress.state_weight needs the frame feature {key!r}, which "
+                f"{self.reader.root} does not record; pass --progress.state_key=KEY (one of "
+                f"{sorted(k for k in self.reader.meta.features if 'state' in k) or 'none'}) "
+                "or --progress.state_weight=0"
+            )
+        index, _ = dataset_frames(self.reader.meta)
+        order = np.argsort(index)
+        self._rows = (index[order], order)
+        state = state_features(self.reader.meta, [key])
+        self.state = None  # the moments below are the image features' alone
+        count, total, squares = 0, 0.0, 0.0  # running moments: memory stays one episode's
+        for record in successes:
+            steps = np.asarray(self(record), dtype=np.float64)
+            count, total, squares = (
+                count + len(steps),
+                total + steps.sum(0),
+                squares + (steps**2).sum(0),
+            )
+        mean = total / count
+        std = np.sqrt(np.maximum(squares / count - mean**2, 0.0))
+        self._image_scale = (mean, np.maximum(std, 1e-6) * np.sqrt(len(mean)))
+        rows = state[np.concatenate([self._state_rows(r) for r in successes])]
+        scale = np.maximum(rows.std(0), 1e-6) * np.sqrt(state.shape[1])
+        self.state = weight * (state - rows.mean(0)) / scale
+
+    def _state_rows(self, record: dict) -> np.ndarray:
+        sorted_index, order = self._rows
+        return order[np.searchsorted(sorted_index, np.asarray(record["index"]))]
 
     def __call__(self, record: dict) -> np.ndarray:
         with np.load(record["cache_path"], allow_pickle=False) as saved:
-            if "steps" in saved.files:
-                return saved["steps"]
-        episode = self.reader.read(int(record["episode_index"]))
-        return self.encoder.frame_features(episode.frames)
+            steps = saved["steps"] if "steps" in saved.files else None
+        if steps is None:
+            episode = self.reader.read(int(record["episode_index"]))
+            steps = self.encoder.frame_features(episode.frames)
+        if self.state is None:
+            return steps
+        mean, scale = self._image_scale
+        return np.concatenate([(steps - mean) / scale, self.state[self._state_rows(record)]], 1)
 
 
 class ProgressMethod(abc.ABC):
@@ -146,6 +197,13 @@ class AlignedProgress(ProgressMethod):
             raise ValueError(f"--progress.context_weight={cfg.context_weight} must be >= 0.")
         if not 0 <= cfg.jump < 1:
             raise ValueError(f"--progress.jump={cfg.jump} must be in [0, 1).")
+        if cfg.state_weight < 0:
+            raise ValueError(f"--progress.state_weight={cfg.state_weight} must be >= 0.")
+        if cfg.state_weight > 0 and cfg.reference_root is not None:
+            raise ValueError(
+                "--progress.state_weight scales the state over the scored dataset's own successes; "
+                "with --progress.reference_root pass --progress.state_weight=0."
+            )
 
     def fit(self, successes, load_steps, own_references):
         videos = np.stack([r["video"] for r in successes])
