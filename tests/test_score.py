@@ -321,7 +321,7 @@ def test_aligned_progress_can_read_the_robots_state_beside_the_images(root, tmp_
     successes = [r for r in records if r["success"]]
     loader = StepLoader(reader, encoder)
     raw = {int(r["episode_index"]): loader(r) for r in records}
-    loader.with_state("observation.state", 2.0, successes)
+    loader.with_state(cfg.progress, successes)
     data = pd.read_parquet(root / "data").set_index("index")
     state = np.stack(data["observation.state"].to_numpy())
     success_rows = np.concatenate([r["index"] for r in successes])
@@ -345,6 +345,31 @@ def test_aligned_progress_can_read_the_robots_state_beside_the_images(root, tmp_
         score_dataset(_config(root, tmp_path, state_weight=1.0))
     with pytest.raises(DatasetError, match="state_key"):
         score_dataset(_config(root, tmp_path, method="aligned", state_weight=1.0, state_key="nope"))
+    # the synthetic state's dimensions have no names: they are called "0" and "1"
+    with pytest.raises(DatasetError, match="gripper_names"):
+        score_dataset(_config(root, tmp_path, method="aligned", gripper_weight=1.0))
+    gripper = _config(root, tmp_path, RandomCNNConfig(), method="aligned", gripper_weight=3.0,
+                      gripper_names=["1"])  # fmt: skip
+    loader = StepLoader(reader, encoder)
+    loader.with_state(gripper.progress, successes)
+    r = records[0]
+    standardised = (state[r["index"]] - state[success_rows].mean(0)) / state[success_rows].std(0)
+    np.testing.assert_allclose(loader(r)[:, -2:], [0.0, 3.0] * standardised, rtol=1e-4, atol=1e-5)
+
+
+def test_state_blocks_weigh_their_weight_over_the_root_of_their_width():
+    from srpo_lerobot.rewards.srpo.progress_methods import state_dimension_weights
+
+    names = ["joint1", "joint2", "joint3", "joint4", "gripper"]
+    np.testing.assert_allclose(
+        state_dimension_weights(names, 1.0, ["gripper"], 0.0), [1 / np.sqrt(5)] * 5
+    )
+    np.testing.assert_allclose(
+        state_dimension_weights(names, 1.0, ["gripper"], 2.0), [0.5, 0.5, 0.5, 0.5, 2.0]
+    )
+    np.testing.assert_allclose(
+        state_dimension_weights(names, 0.0, ["gripper"], 2.0), [0, 0, 0, 0, 2]
+    )
 
 
 def test_ground_truth_oracle_is_the_sims_progress_and_needs_it(root, tmp_path):

@@ -59,11 +59,41 @@ class ProgressConfig:
     # aligned: probability per step of a jump anywhere along a reference (e.g. an object dropped).
     jump: float = 0.01
     # aligned: weight of the robot's own recorded state (`state_key`, standardised) beside each
-    # frame's image features, both blocks scaled alike over the dataset's successes; 0: images only.
-    # It places fold_towel's failures along the successes (GT Spearman 0.92 / 0.96), not
-    # pick-and-place across layouts (docs/benchmarks/progress.md, "The robot's own state").
+    # frame's image features, each block scaled alike over the dataset's successes; 0: images
+    # only. The joints place fold_towel's failures along the successes, but across pick-and-place
+    # layouts they blur the successes (docs/benchmarks/progress.md, "The robot's own state").
     state_weight: float = field(default=0.0, metadata={KEY_WHEN_SET: True})
     state_key: str = field(default="observation.state", metadata={KEY_WHEN_SET: True})
+    # aligned: weight of the state's gripper dimensions (named in `gripper_names`) as a block of
+    # their own: whether the gripper holds something, which the images miss and which does not
+    # depend on where the object lies (2 doubles the failures' truth Spearman at SC 0.983,
+    # progress.md); 0: part of the state block (or unused).
+    gripper_weight: float = field(default=0.0, metadata={KEY_WHEN_SET: True})
+    gripper_names: list[str] = field(
+        default_factory=lambda: ["gripper", "gripper.pos"], metadata={KEY_WHEN_SET: True}
+    )
+
+    @property
+    def reads_state(self) -> bool:
+        return self.state_weight > 0 or self.gripper_weight > 0
+
+
+def state_dimension_weights(
+    names: list[str], state_weight: float, gripper_names: list[str], gripper_weight: float
+) -> np.ndarray:
+    """Per-dimension factor of the standardised state: each block (the gripper dimensions when
+    `gripper_weight` > 0, the rest, or every dimension) its weight over the root of its width."""
+    gripper = np.isin(names, gripper_names) if gripper_weight > 0 else np.zeros(len(names), bool)
+    if gripper_weight > 0 and not gripper.any():
+        raise DatasetError(
+            f"--progress.gripper_weight: none of the state's dimensions {list(names)} is named in "
+            f"--progress.gripper_names={list(gripper_names)}; name the gripper's dimension there"
+        )
+    weights = np.zeros(len(names))
+    weights[gripper] = gripper_weight / np.sqrt(gripper.sum()) if gripper.any() else 0.0
+    if (~gripper).any():
+        weights[~gripper] = state_weight / np.sqrt((~gripper).sum())
+    return weights
 
 
 def failure_curve(to_success: np.ndarray, scale: FailureScale, cfg: ProgressConfig) -> np.ndarray:
@@ -75,23 +105,31 @@ def failure_curve(to_success: np.ndarray, scale: FailureScale, cfg: ProgressConf
 
 class StepLoader:
     """An episode's cached per-frame features (re-encoded when too wide to cache); with a
-    `state_weight`, the robot's standardised state appended (`with_state`)."""
+    state weight, the robot's standardised state appended (`with_state`)."""
 
     def __init__(self, reader: EpisodeReader, encoder: Encoder):
         self.reader, self.encoder = reader, encoder
         self.state: np.ndarray | None = None
 
-    def with_state(self, key: str, weight: float, successes: list[dict]) -> None:
-        """Append `weight` x the dataset's standardised `key` to every frame's features. Each
-        block is standardised per dimension over `successes`' frames and divided by the root of
-        its width, so image and state features count alike at weight 1 whatever their sizes."""
-        if key not in self.reader.meta.features:
+    def with_state(self, cfg: ProgressConfig, successes: list[dict]) -> None:
+        """Append the dataset's standardised `cfg.state_key` to every frame's features. Image
+        features and each state block are standardised per dimension over `successes`' frames
+        and divided by the root of their width (`state_dimension_weights`), so blocks count alike
+        at weight 1 whatever their sizes."""
+        key, features = cfg.state_key, self.reader.meta.features
+        if key not in features:
             raise DatasetError(
-                f"--progress.state_weight needs the frame feature {key!r}, which "
+                f"--progress.state_weight / gripper_weight need the frame feature {key!r}, which "
                 f"{self.reader.root} does not record; pass --progress.state_key=KEY (one of "
-                f"{sorted(k for k in self.reader.meta.features if 'state' in k) or 'none'}) "
-                "or --progress.state_weight=0"
+                f"{sorted(k for k in features if 'state' in k) or 'none'}) or set both weights to 0"
             )
+        width = int(np.prod(features[key]["shape"]))
+        names = features[key].get("names")
+        names = [str(n) for n in names] if isinstance(names, list | tuple) else []
+        names = names if len(names) == width else [str(i) for i in range(width)]
+        weights = state_dimension_weights(
+            names, cfg.state_weight, cfg.gripper_names, cfg.gripper_weight
+        )
         index, _ = dataset_frames(self.reader.meta)
         order = np.argsort(index)
         self._rows = (index[order], order)
@@ -109,8 +147,7 @@ class StepLoader:
         std = np.sqrt(np.maximum(squares / count - mean**2, 0.0))
         self._image_scale = (mean, np.maximum(std, 1e-6) * np.sqrt(len(mean)))
         rows = state[np.concatenate([self._state_rows(r) for r in successes])]
-        scale = np.maximum(rows.std(0), 1e-6) * np.sqrt(state.shape[1])
-        self.state = weight * (state - rows.mean(0)) / scale
+        self.state = weights * (state - rows.mean(0)) / np.maximum(rows.std(0), 1e-6)
 
     def _state_rows(self, record: dict) -> np.ndarray:
         sorted_index, order = self._rows
@@ -197,12 +234,13 @@ class AlignedProgress(ProgressMethod):
             raise ValueError(f"--progress.context_weight={cfg.context_weight} must be >= 0.")
         if not 0 <= cfg.jump < 1:
             raise ValueError(f"--progress.jump={cfg.jump} must be in [0, 1).")
-        if cfg.state_weight < 0:
-            raise ValueError(f"--progress.state_weight={cfg.state_weight} must be >= 0.")
-        if cfg.state_weight > 0 and cfg.reference_root is not None:
+        for name in ("state_weight", "gripper_weight"):
+            if getattr(cfg, name) < 0:
+                raise ValueError(f"--progress.{name}={getattr(cfg, name)} must be >= 0.")
+        if cfg.reads_state and cfg.reference_root is not None:
             raise ValueError(
-                "--progress.state_weight scales the state over the scored dataset's own successes; "
-                "with --progress.reference_root pass --progress.state_weight=0."
+                "--progress.state_weight / gripper_weight scale the state over the scored "
+                "dataset's own successes; with --progress.reference_root set both to 0."
             )
 
     def fit(self, successes, load_steps, own_references):

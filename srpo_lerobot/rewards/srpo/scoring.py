@@ -83,11 +83,11 @@ class ScoreConfig:
             raise ValueError(
                 f"--progress.method={self.progress.method!r} is not one of {list(PROGRESS_METHODS)}."
             )
-        if self.progress.state_weight > 0 and self.progress.method != "aligned":
+        if self.progress.reads_state and self.progress.method != "aligned":
             raise ValueError(
-                f"--progress.state_weight={self.progress.state_weight} is a feature of "
+                "--progress.state_weight / gripper_weight are features of "
                 f"--progress.method=aligned (not {self.progress.method!r}); add "
-                "--progress.method=aligned or drop the flag."
+                "--progress.method=aligned or set them to 0."
             )
         PROGRESS_METHODS[self.progress.method].validate(self.progress)
 
@@ -179,10 +179,8 @@ def _score_dataset(cfg: ScoreConfig) -> ScoreResult:
     method = PROGRESS_METHODS[cfg.progress.method](cfg.progress)
     load_steps = StepLoader(reader, encoder)
     state_scale_successes = [r for r in records if r["success"]]
-    if cfg.progress.state_weight > 0 and state_scale_successes:  # none: nothing is aligned
-        load_steps.with_state(
-            cfg.progress.state_key, cfg.progress.state_weight, state_scale_successes
-        )
+    if cfg.progress.reads_state and state_scale_successes:  # none: nothing is aligned
+        load_steps.with_state(cfg.progress, state_scale_successes)
     method_references: dict[str, dict] = {}
     reference_successes = ref_records if cfg.progress.reference_root is not None else records
     for task in tqdm(tasks, desc=f"scoring ({cfg.progress.method})", unit="task"):
