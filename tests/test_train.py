@@ -379,6 +379,24 @@ def test_policy_recipes_parse_into_trainable_configs(recipe, dataset_root, tmp_p
     assert getattr(cfg.policy, "pretrained_backbone_weights", None) is None
 
 
+def test_every_weighting_trains_under_the_policy_benchmarks_recipe(
+    dataset_root, tmp_path, monkeypatch
+):
+    """srpo-bench policy (and regimes) train every arm with act_state_bench.yaml, which draws
+    frames by weight; a per-batch weighting (rabc) gets --weighted_sampling=false from it."""
+    from srpo_lerobot.benchmarks.policy import per_batch_weighting_args
+
+    load_plugin("srpo_lerobot.policies")
+    recipe = REPO / "policies" / "act_state_bench.yaml"
+    for weighting in WEIGHTINGS:
+        args = [f"--dataset.root={dataset_root}", f"--output_dir={tmp_path / 'o'}", "--seed=0",
+                f"--weighting={weighting}", *per_batch_weighting_args(weighting)]  # fmt: skip
+        monkeypatch.setattr(sys, "argv", ["srpo-train", *args])
+        cfg = train_module.SRPOTrainConfig.from_pretrained(recipe, cli_args=args)
+        cfg.validate()
+        assert cfg.weighted_sampling == WEIGHTINGS[weighting].fixed_per_frame
+
+
 def test_state_recipe_runs(dataset_root, tmp_path, monkeypatch):
     out = tmp_path / "run"
     recipe = REPO / "policies" / "act_state_small.yaml"

@@ -119,6 +119,12 @@ def record_and_score(cfg: PolicyBenchConfig, task: str, runner: StageRunner) -> 
     return dataset, seconds
 
 
+def per_batch_weighting_args(arm: str) -> list[str]:
+    """A weighting whose weights come from each batch (rabc) cannot draw frames by weight, which
+    the benchmark's recipe does: it samples uniformly and weighs each batch's losses instead."""
+    return [] if WEIGHTINGS[arm].fixed_per_frame else ["--weighted_sampling=false"]
+
+
 def train_and_eval(
     cfg: PolicyBenchConfig, task: str, dataset: Path, arm: str, seed: int, runner: StageRunner
 ) -> tuple[dict, float]:
@@ -134,6 +140,7 @@ def train_and_eval(
             f"--weighting={arm}",
             f"--output_dir={run / 'train'}",
             f"--seed={seed}",
+            *per_batch_weighting_args(arm),
             *cfg.train_args,
         ],
         checkpoint,
