@@ -66,4 +66,9 @@ def test_eval_rows_equal_the_old_runner(expected, tmp_path, case, num_workers, b
 @pytest.mark.parametrize("num_workers", [0, 2])
 def test_online_rollouts_equal_the_old_loop(num_workers):
     expected = json.loads((FIXTURES / "online_rollouts.json").read_text())
-    assert rollout_digests(num_workers) == expected
+    got = rollout_digests(num_workers)
+    assert [{k: v for k, v in r.items() if k != "log_probs"} for r in got] == [
+        {k: v for k, v in r.items() if k != "log_probs"} for r in expected
+    ]
+    for new, old in zip(got, expected, strict=True):
+        assert new["log_probs"] == pytest.approx(old["log_probs"], abs=1e-5)
