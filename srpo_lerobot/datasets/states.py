@@ -18,6 +18,12 @@ def state_keys(meta: LeRobotDatasetMetadata) -> list[str]:
     return [k for k in STATE_FEATURES if k in meta.features]
 
 
+def state_row_index(meta: LeRobotDatasetMetadata) -> np.ndarray:
+    """The global frame `index` of each row of `state_features(meta)` (sorted): a frame's row
+    there is `np.searchsorted(state_row_index(meta), index)`."""
+    return np.sort(dataset_frames(meta)[0])
+
+
 def state_features(meta: LeRobotDatasetMetadata, keys: list[str] | None = None) -> np.ndarray:
     """Every frame's observation.state (+ observation.environment_state), or the given `keys`,
     sorted by `index` and standardised per dimension: the space in which awr_state looks for

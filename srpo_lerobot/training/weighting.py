@@ -37,7 +37,12 @@ from scipy.sparse.csgraph import connected_components
 from srpo_lerobot.datasets.episodes import read_frame_columns
 from srpo_lerobot.datasets.labels import LABELS_FILENAME, labels_path, read_labels
 from srpo_lerobot.datasets.progress_file import dataset_frames, load_progress
-from srpo_lerobot.datasets.states import STATE_FEATURES, state_features, state_keys
+from srpo_lerobot.datasets.states import (
+    STATE_FEATURES,
+    state_features,
+    state_keys,
+    state_row_index,
+)
 from srpo_lerobot.utils.stages import KEY_WHEN_SET
 
 logger = logging.getLogger(__name__)
@@ -447,8 +452,7 @@ def require_observation_state(meta: LeRobotDatasetMetadata, who: str) -> None:
 def scored_rows(progress: pd.DataFrame, meta: LeRobotDatasetMetadata) -> np.ndarray:
     """Rows of `state_features(meta)` (all frames, sorted by `index`) for the frames the progress
     file scores (all, or some whole episodes)."""
-    all_frames = np.sort(dataset_frames(meta)[0])
-    return np.searchsorted(all_frames, progress["index"].to_numpy())
+    return np.searchsorted(state_row_index(meta), progress["index"].to_numpy())
 
 
 def state_relative_ratio(

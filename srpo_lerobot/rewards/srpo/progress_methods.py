@@ -14,8 +14,7 @@ from srpo_lerobot.datasets.episodes import (
     DatasetError,
     EpisodeReader,
 )
-from srpo_lerobot.datasets.progress_file import dataset_frames
-from srpo_lerobot.datasets.states import state_features
+from srpo_lerobot.datasets.states import state_features, state_row_index
 from srpo_lerobot.rewards.srpo.alignment import (
     AlignedReferences,
     aligned_progress,
@@ -90,7 +89,8 @@ def state_dimension_weights(
             f"--progress.gripper_names={list(gripper_names)}; name the gripper's dimension there"
         )
     weights = np.zeros(len(names))
-    weights[gripper] = gripper_weight / np.sqrt(gripper.sum()) if gripper.any() else 0.0
+    if gripper.any():
+        weights[gripper] = gripper_weight / np.sqrt(gripper.sum())
     if (~gripper).any():
         weights[~gripper] = state_weight / np.sqrt((~gripper).sum())
     return weights
@@ -130,14 +130,11 @@ class StepLoader:
         weights = state_dimension_weights(
             names, cfg.state_weight, cfg.gripper_names, cfg.gripper_weight
         )
-        index, _ = dataset_frames(self.reader.meta)
-        order = np.argsort(index)
-        self._rows = (index[order], order)
+        self._state_index = state_row_index(self.reader.meta)
         state = state_features(self.reader.meta, [key])
-        self.state = None  # the moments below are the image features' alone
         count, total, squares = 0, 0.0, 0.0  # running moments: memory stays one episode's
         for record in successes:
-            steps = np.asarray(self(record), dtype=np.float64)
+            steps = np.asarray(self.image_steps(record), dtype=np.float64)
             count, total, squares = (
                 count + len(steps),
                 total + steps.sum(0),
@@ -150,15 +147,18 @@ class StepLoader:
         self.state = weights * (state - rows.mean(0)) / np.maximum(rows.std(0), 1e-6)
 
     def _state_rows(self, record: dict) -> np.ndarray:
-        sorted_index, order = self._rows
-        return order[np.searchsorted(sorted_index, np.asarray(record["index"]))]
+        return np.searchsorted(self._state_index, np.asarray(record["index"]))
+
+    def image_steps(self, record: dict) -> np.ndarray:
+        """The encoder's per-frame features of one episode, as cached in pass 1."""
+        with np.load(record["cache_path"], allow_pickle=False) as saved:
+            if "steps" in saved.files:
+                return saved["steps"]
+        episode = self.reader.read(int(record["episode_index"]))
+        return self.encoder.frame_features(episode.frames)
 
     def __call__(self, record: dict) -> np.ndarray:
-        with np.load(record["cache_path"], allow_pickle=False) as saved:
-            steps = saved["steps"] if "steps" in saved.files else None
-        if steps is None:
-            episode = self.reader.read(int(record["episode_index"]))
-            steps = self.encoder.frame_features(episode.frames)
+        steps = self.image_steps(record)
         if self.state is None:
             return steps
         mean, scale = self._image_scale
